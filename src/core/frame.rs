@@ -1,0 +1,126 @@
+//! Frames: the acquisition-camera image, its metadata and, when the frame
+//! comes from the simulator, the complex focal-plane field of every star.
+//!
+//! Coordinates everywhere in the core are 0-based pixels, x = column,
+//! y = row, pixel centres at integers. Images are `ndarray::Array2` indexed
+//! `[[y, x]]` (row-major, the FITS NAXIS2 × NAXIS1 order). FITS and ds9
+//! 1-based coordinates are converted at the I/O boundary, never here.
+
+use ndarray::Array2;
+use num_complex::Complex32;
+use serde::{Deserialize, Serialize};
+
+/// A camera image in ADU, indexed `[[y, x]]`.
+pub type Image = Array2<f32>;
+
+/// A position on the focal plane, in pixels (0-based, x = column, y = row).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct Point {
+    pub x: f64,
+    pub y: f64,
+}
+
+impl Point {
+    pub const fn new(x: f64, y: f64) -> Self {
+        Self { x, y }
+    }
+
+    /// Euclidean distance to `other`, in pixels.
+    pub fn dist(self, other: Point) -> f64 {
+        (self.x - other.x).hypot(self.y - other.y)
+    }
+}
+
+impl std::ops::Add for Point {
+    type Output = Point;
+    fn add(self, o: Point) -> Point {
+        Point::new(self.x + o.x, self.y + o.y)
+    }
+}
+
+impl std::ops::Sub for Point {
+    type Output = Point;
+    fn sub(self, o: Point) -> Point {
+        Point::new(self.x - o.x, self.y - o.y)
+    }
+}
+
+impl std::ops::Mul<f64> for Point {
+    type Output = Point;
+    fn mul(self, k: f64) -> Point {
+        Point::new(self.x * k, self.y * k)
+    }
+}
+
+/// What is known about a frame besides its pixels.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct FrameMeta {
+    /// Frame number in its sequence, 0-based (FITS key FRAMENUM).
+    pub index: u64,
+    /// Time since the start of the sequence, seconds.
+    pub t: f64,
+    /// Exposure time, seconds (EXPTIME).
+    pub exptime: f64,
+    /// Start of the exposure, UTC, `YYYY-MM-DDThh:mm:ss.sss` (DATE-OBS).
+    pub date_obs: Option<String>,
+    /// Whether the reference fibers were lit (REFSON).
+    pub refs_on: Option<bool>,
+    /// True science-fiber position, when known (simulator; FIBERX/FIBERY).
+    pub fiber: Option<Point>,
+    /// Simulator seed (SEED).
+    pub seed: Option<u64>,
+    /// Where the frame came from (file and HDU), for messages.
+    pub source: Option<String>,
+}
+
+/// The complex focal-plane field of one star, sampled on the image grid.
+///
+/// Scaled so that `Σ|E|²` equals the star's flux in ADU (before noise), so
+/// `F·η` is `|Σ E·M*|² / Σ|M|²` directly. Exists only for simulated frames
+/// (and replays of them); it is what the coupling calculation integrates.
+#[derive(Clone, Debug, PartialEq)]
+pub struct StarField {
+    /// A short label: "star", "companion", ...
+    pub name: String,
+    /// The star's total flux, ADU.
+    pub flux: f64,
+    /// The star's true (input) position, pixels.
+    pub position: Point,
+    /// Position of the field's `[[0, 0]]` sample on the image, pixels.
+    pub origin: (usize, usize),
+    /// The field, indexed `[[y, x]]` like the image.
+    pub field: Array2<Complex32>,
+}
+
+/// One acquisition-camera frame.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Frame {
+    pub meta: FrameMeta,
+    pub image: Image,
+    /// Complex fields of the stars (simulator only; empty otherwise).
+    pub fields: Vec<StarField>,
+}
+
+impl Frame {
+    /// A frame with only pixels and an index.
+    pub fn from_image(index: u64, image: Image) -> Self {
+        Self {
+            meta: FrameMeta {
+                index,
+                ..FrameMeta::default()
+            },
+            image,
+            fields: Vec::new(),
+        }
+    }
+
+    /// Image width (number of columns).
+    pub fn nx(&self) -> usize {
+        self.image.ncols()
+    }
+
+    /// Image height (number of rows).
+    pub fn ny(&self) -> usize {
+        self.image.nrows()
+    }
+}

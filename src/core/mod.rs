@@ -1,0 +1,9 @@
+//! The functional core: plain, synchronous, deterministic science.
+//!
+//! Nothing in here touches a terminal, a clock, a socket or tokio. Every
+//! function is driven by frames and commands and returns values or effects,
+//! so the same code runs in the TUI, headless and in tests.
+
+pub mod detect;
+pub mod frame;
+pub mod sim;

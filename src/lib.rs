@@ -1,0 +1,11 @@
+//! smfcouple: couple starlight into a single-mode fiber behind adaptive
+//! optics, from the terminal.
+//!
+//! - [`core`]: the pure science (simulator, detection, identification,
+//!   control, coupling, the acquisition state machine).
+//! - [`io`]: FITS frames in and out, ds9 regions, telemetry.
+//! - [`commands`]: the subcommands behind the CLI.
+
+pub mod commands;
+pub mod core;
+pub mod io;
