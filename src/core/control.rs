@@ -75,7 +75,7 @@ impl PiController {
     /// Returns the commanded velocity, never above `max_speed`.
     pub fn update(&mut self, error: Point, dt: f64) -> Point {
         let p = &self.params;
-        if !(error.x.is_finite() && error.y.is_finite()) || !(dt.is_finite() && dt > 0.0) {
+        if !(error.x.is_finite() && error.y.is_finite() && dt.is_finite() && dt > 0.0) {
             return Point::default();
         }
         let e = if error.x.hypot(error.y) < p.deadband {
@@ -208,17 +208,15 @@ impl RefTracker {
     pub fn match_cost(&self, measured: &[SpotRecord; 3]) -> f64 {
         let p = &self.params;
         let mut cost = 0.0;
-        for i in 0..3 {
-            let r = &self.records[i];
-            let m = &measured[i];
+        for ((r, m), pred) in self.records.iter().zip(measured).zip(&self.positions) {
             cost += p.w_brightness * rel_diff(m.brightness, r.brightness)
                 + p.w_radius * rel_diff(m.radius, r.radius)
-                + p.w_position * m.position.dist(self.positions[i]);
+                + p.w_position * m.position.dist(*pred);
         }
         let rec = sides(&self.records.map(|r| r.position));
         let now = sides(&measured.map(|m| m.position));
-        for k in 0..3 {
-            cost += p.w_shape * rel_diff(now[k], rec[k]);
+        for (n, r) in now.iter().zip(&rec) {
+            cost += p.w_shape * rel_diff(*n, *r);
         }
         if cost.is_finite() {
             cost
