@@ -7,4 +7,5 @@
 pub mod control;
 pub mod detect;
 pub mod frame;
+pub mod matched;
 pub mod sim;
