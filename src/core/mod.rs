@@ -4,6 +4,7 @@
 //! function is driven by frames and commands and returns values or effects,
 //! so the same code runs in the TUI, headless and in tests.
 
+pub mod coupling;
 pub mod detect;
 pub mod frame;
 pub mod sim;

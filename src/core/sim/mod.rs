@@ -1,3 +1,9 @@
 //! The acquisition-camera simulator (paper §2): turbulence, AO, PSFs,
 //! reference fibers, the fiber stage and the detector.
+pub mod ao;
+pub mod detector;
+pub mod optics;
+pub mod scene;
+pub mod screen;
+pub mod simulator;
 pub mod stage;

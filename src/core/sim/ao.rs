@@ -1,0 +1,167 @@
+//! The paper's Fig. 1 experiment: peak intensity with AO off and on.
+//!
+//! For each realization a fresh von Kármán screen (with subharmonics) is
+//! drawn; the same screen gives the AO-off image at D/r0 and, scaled by
+//! (r0/r0′)^(5/6), the AO-on image at D/r0′ (the paper's AO model). The
+//! star sits on a pixel centre. Three figures are reported, each over the
+//! diffraction-limited peak: the image value at the star's position (the
+//! paper's "normalized on-axis intensity"), the image maximum anywhere, and
+//! the peak of the mean PSF.
+
+use super::optics::{PsfEngine, Pupil, remove_tilt};
+use super::screen::{PhaseScreen, ScreenParams};
+use crate::core::frame::Point;
+use ndarray::Array2;
+use serde::{Deserialize, Serialize};
+
+/// One column of the Fig. 1 table.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct AoStats {
+    pub on_axis_mean: f64,
+    pub on_axis_std: f64,
+    pub image_max_mean: f64,
+    pub mean_psf_peak: f64,
+}
+
+/// The Fig. 1 result.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct AoReport {
+    pub d_over_r0: f64,
+    pub d_over_r0_ao: f64,
+    pub off: AoStats,
+    pub on: AoStats,
+}
+
+/// How the experiment is set up (defaults: the default scene's optics).
+#[derive(Clone, Debug, PartialEq)]
+pub struct AoSetup {
+    pub size: usize,
+    pub sampling: f64,
+    pub obstruction: f64,
+    pub l0_over_d: f64,
+    pub screen_size: usize,
+    pub subharmonics: bool,
+    /// Fast tip/tilt gain on both images (0 = none, the paper's Fig. 1).
+    pub tip_tilt_gain: f64,
+}
+
+impl Default for AoSetup {
+    fn default() -> Self {
+        let t = super::scene::Turbulence::default();
+        Self {
+            size: 256,
+            sampling: 6.3,
+            obstruction: 0.0,
+            l0_over_d: t.l0_over_d,
+            screen_size: 256,
+            subharmonics: t.subharmonics,
+            tip_tilt_gain: 0.0,
+        }
+    }
+}
+
+struct Acc {
+    on_axis: Vec<f64>,
+    max: Vec<f64>,
+    mean_psf: Array2<f64>,
+}
+
+impl Acc {
+    fn new(n: usize) -> Self {
+        Self {
+            on_axis: Vec::new(),
+            max: Vec::new(),
+            mean_psf: Array2::zeros((n, n)),
+        }
+    }
+
+    fn stats(&self) -> AoStats {
+        let k = self.on_axis.len().max(1) as f64;
+        let mean = self.on_axis.iter().sum::<f64>() / k;
+        let var = self.on_axis.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / (k - 1.0).max(1.0);
+        AoStats {
+            on_axis_mean: mean,
+            on_axis_std: var.sqrt(),
+            image_max_mean: self.max.iter().sum::<f64>() / k,
+            mean_psf_peak: self.mean_psf.iter().cloned().fold(0.0, f64::max) / k,
+        }
+    }
+}
+
+/// Run the experiment: `realizations` screens from `seed`.
+pub fn ao_experiment(
+    setup: &AoSetup,
+    d_over_r0: f64,
+    d_over_r0_ao: f64,
+    realizations: usize,
+    seed: u64,
+) -> AoReport {
+    let n = setup.size;
+    let pupil = Pupil::new(n, setup.sampling, setup.obstruction);
+    let side = pupil.side();
+    let d = pupil.diameter;
+    let peak = pupil.peak_fraction();
+    let mut engine = PsfEngine::new(pupil.clone());
+    let params = ScreenParams {
+        n: setup.screen_size,
+        r0: d / d_over_r0,
+        l0: setup.l0_over_d * d,
+        subharmonics: setup.subharmonics,
+    };
+    let c = (n / 2) as f64;
+    let star = Point::new(c, c);
+    let scale_on = (d_over_r0_ao / d_over_r0).powf(5.0 / 6.0);
+    let mut img = Array2::<f32>::zeros((n, n));
+    let mut raw = Array2::<f32>::zeros((side, side));
+    let mut ph = Array2::<f32>::zeros((side, side));
+    let (mut off, mut on) = (Acc::new(n), Acc::new(n));
+    for r in 0..realizations {
+        let screen = PhaseScreen::from_seed(params, seed.wrapping_add(r as u64));
+        let x0 = (setup.screen_size - side) as f64 / 2.0;
+        screen.sample_into(x0, x0, 1.0, &mut raw);
+        for (acc, scale) in [(&mut off, 1.0f32), (&mut on, scale_on as f32)] {
+            ph.assign(&raw);
+            ph.mapv_inplace(|v| v * scale);
+            if setup.tip_tilt_gain > 0.0 {
+                remove_tilt(&pupil, &mut ph, setup.tip_tilt_gain);
+            }
+            engine.intensity(ph.view(), star, 1.0, &mut img);
+            acc.on_axis.push(img[[n / 2, n / 2]] as f64 / peak);
+            acc.max
+                .push(img.iter().cloned().fold(0.0f32, f32::max) as f64 / peak);
+            acc.mean_psf
+                .zip_mut_with(&img, |m, &v| *m += v as f64 / peak);
+        }
+    }
+    AoReport {
+        d_over_r0,
+        d_over_r0_ao,
+        off: off.stats(),
+        on: on.stats(),
+    }
+}
+
+/// The D/r0′ whose mean on-axis intensity is `target` (bisection with the
+/// same screens throughout, so the curve is monotone).
+pub fn find_d_over_r0_ao(
+    setup: &AoSetup,
+    d_over_r0: f64,
+    target: f64,
+    realizations: usize,
+    seed: u64,
+) -> f64 {
+    let (mut lo, mut hi) = (0.05, d_over_r0);
+    for _ in 0..30 {
+        let mid = 0.5 * (lo + hi);
+        let r = ao_experiment(setup, d_over_r0, mid, realizations, seed);
+        if r.on.on_axis_mean > target {
+            lo = mid;
+        } else {
+            hi = mid;
+        }
+        if hi - lo < 1e-3 {
+            break;
+        }
+    }
+    0.5 * (lo + hi)
+}

@@ -1,0 +1,166 @@
+//! The acquisition-camera detector: photon noise (optional), bias, Gaussian
+//! read noise, fixed hot pixels and saturation, in that order.
+//!
+//! Hot pixels are drawn once from their own seed (positions and values) and
+//! are the same in every frame, like a real sensor's; the per-frame noise
+//! comes from the simulator's generator, so a seed fixes every frame.
+
+use ndarray::Array2;
+use rand::{Rng, RngExt, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, Poisson, StandardNormal};
+use serde::{Deserialize, Serialize};
+
+/// Detector settings (ADU unless a name says otherwise).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct DetectorParams {
+    /// Constant offset added to every pixel, ADU.
+    pub bias: f64,
+    /// Gaussian read noise, ADU rms.
+    pub read_noise: f64,
+    /// Poisson photon noise on the signal.
+    pub photon_noise: bool,
+    /// Electrons per ADU (photon noise acts on signal × gain electrons).
+    pub gain: f64,
+    /// Number of hot pixels.
+    pub hot_pixels: usize,
+    /// Seed of the hot-pixel map.
+    pub hot_seed: u64,
+    /// Hot-pixel excess, ADU: drawn uniformly in [hot_min, hot_max].
+    pub hot_min: f64,
+    pub hot_max: f64,
+    /// Saturation level, ADU (pixels are clipped to [0, saturation]).
+    pub saturation: f64,
+}
+
+impl Default for DetectorParams {
+    fn default() -> Self {
+        Self {
+            bias: 100.0,
+            read_noise: 5.0,
+            photon_noise: false,
+            gain: 1.0,
+            hot_pixels: 20,
+            hot_seed: 7,
+            hot_min: 2000.0,
+            hot_max: 20000.0,
+            saturation: 65535.0,
+        }
+    }
+}
+
+/// One hot pixel: position (x, y) and excess, ADU.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct HotPixel {
+    pub x: usize,
+    pub y: usize,
+    pub value: f32,
+}
+
+/// A detector of fixed size with its hot-pixel map.
+#[derive(Clone, Debug)]
+pub struct Detector {
+    pub params: DetectorParams,
+    hot: Vec<HotPixel>,
+}
+
+impl Detector {
+    /// A `nx × ny` detector; the hot-pixel map comes from `params.hot_seed`.
+    pub fn new(params: DetectorParams, nx: usize, ny: usize) -> Self {
+        let mut rng = ChaCha8Rng::seed_from_u64(params.hot_seed ^ 0x484f_5450_4958);
+        let (lo, hi) = (
+            params.hot_min.min(params.hot_max),
+            params.hot_max.max(params.hot_min),
+        );
+        let hot = (0..params.hot_pixels)
+            .map(|_| HotPixel {
+                x: rng.random_range(0..nx.max(1)),
+                y: rng.random_range(0..ny.max(1)),
+                value: (lo + (hi - lo) * rng.random::<f64>()) as f32,
+            })
+            .collect();
+        Self { params, hot }
+    }
+
+    /// The hot-pixel map.
+    pub fn hot_pixels(&self) -> &[HotPixel] {
+        &self.hot
+    }
+
+    /// Turn a noiseless signal (ADU) into a camera frame in place.
+    pub fn apply(&self, image: &mut Array2<f32>, rng: &mut impl Rng) {
+        let p = &self.params;
+        if p.photon_noise && p.gain > 0.0 {
+            let g = p.gain;
+            for v in image.iter_mut() {
+                let e = (*v as f64 * g).max(0.0);
+                *v = (poisson(e, rng) / g) as f32;
+            }
+        }
+        let bias = p.bias as f32;
+        let rn = p.read_noise as f32;
+        if rn > 0.0 {
+            for v in image.iter_mut() {
+                let z: f32 = StandardNormal.sample(rng);
+                *v += bias + rn * z;
+            }
+        } else {
+            image.mapv_inplace(|v| v + bias);
+        }
+        for h in &self.hot {
+            if let Some(v) = image.get_mut([h.y, h.x]) {
+                *v += h.value;
+            }
+        }
+        let sat = p.saturation as f32;
+        image.mapv_inplace(|v| v.clamp(0.0, sat));
+    }
+}
+
+/// A Poisson deviate of mean `lambda` (0 for a non-positive mean); the
+/// normal approximation above 1e7 where the exact sampler is needless.
+fn poisson(lambda: f64, rng: &mut impl Rng) -> f64 {
+    if lambda <= 0.0 || !lambda.is_finite() {
+        return 0.0;
+    }
+    if lambda > 1e7 {
+        let z: f64 = StandardNormal.sample(rng);
+        return (lambda + lambda.sqrt() * z).max(0.0);
+    }
+    match Poisson::new(lambda) {
+        Ok(d) => d.sample(rng),
+        Err(_) => lambda,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn bias_noise_hot_pixels_and_clip() {
+        let p = DetectorParams {
+            bias: 100.0,
+            read_noise: 4.0,
+            hot_pixels: 5,
+            hot_min: 1000.0,
+            hot_max: 1000.0,
+            saturation: 1050.0,
+            ..DetectorParams::default()
+        };
+        let d = Detector::new(p, 64, 64);
+        let mut img = Array2::zeros((64, 64));
+        let mut rng = ChaCha8Rng::seed_from_u64(1);
+        d.apply(&mut img, &mut rng);
+        let n = img.len() as f64;
+        let hot: Vec<_> = d.hot_pixels().to_vec();
+        let mean = img.iter().map(|&v| v as f64).sum::<f64>() / n;
+        assert!((mean - 100.0).abs() < 2.0, "{mean}");
+        for h in hot {
+            assert_eq!(img[[h.y, h.x]], 1050.0, "hot pixel clipped at saturation");
+        }
+        let d2 = Detector::new(d.params.clone(), 64, 64);
+        assert_eq!(d2.hot_pixels(), d.hot_pixels());
+    }
+}

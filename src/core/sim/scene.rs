@@ -1,0 +1,622 @@
+//! A simulated scene: everything the simulator needs, as one TOML file with
+//! defaults, plus the built-in presets `single`, `binary` and `crossing`.
+//!
+//! Lengths are image pixels unless a name says otherwise; angles degrees,
+//! times seconds. Unknown keys are refused (the message names the key) and
+//! `validate` names the field of any out-of-range value.
+
+use super::detector::DetectorParams;
+use super::stage::StageParams;
+use crate::core::frame::Point;
+use serde::{Deserialize, Serialize};
+use thiserror::Error;
+
+/// Why a scene could not be loaded or is not usable.
+#[derive(Debug, Error)]
+pub enum SceneError {
+    #[error("scene {source_name}: {message}")]
+    Parse {
+        source_name: String,
+        message: String,
+    },
+    #[error("scene field `{field}`: {reason}")]
+    Invalid { field: String, reason: String },
+    #[error("cannot read scene file {path}: {reason}")]
+    Io { path: String, reason: String },
+}
+
+fn invalid(field: &str, reason: impl Into<String>) -> SceneError {
+    SceneError::Invalid {
+        field: field.to_string(),
+        reason: reason.into(),
+    }
+}
+
+/// Turbulence and AO.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Turbulence {
+    /// Telescope diameter over the Fried parameter, AO off.
+    pub d_over_r0: f64,
+    /// D/r0′ of the paper's AO model (r0 → r0′); absent = AO off.
+    pub d_over_r0_ao: Option<f64>,
+    /// Outer scale over the telescope diameter.
+    pub l0_over_d: f64,
+    /// Frozen-flow wind, pupil-grid pixels per frame.
+    pub wind: Point,
+    /// Side of the periodic turbulence screen, pupil-grid pixels.
+    pub screen_size: usize,
+    /// Add the low-order subharmonics to the FFT screen.
+    pub subharmonics: bool,
+}
+
+impl Default for Turbulence {
+    fn default() -> Self {
+        Self {
+            d_over_r0: 11.0,
+            d_over_r0_ao: Some(DEFAULT_D_OVER_R0_AO),
+            l0_over_d: 10.0,
+            wind: Point::new(2.0, 1.3),
+            screen_size: 512,
+            subharmonics: true,
+        }
+    }
+}
+
+/// D/r0′ of the default AO model (see `ao`): normalized on-axis intensity
+/// ≈ 0.5 at D/r0 = 11 with the default screens.
+pub const DEFAULT_D_OVER_R0_AO: f64 = 1.0;
+
+/// The target star.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Star {
+    /// Position on the image at t = 0, pixels.
+    pub position: Point,
+    /// Total flux, ADU per frame.
+    pub flux: f64,
+}
+
+impl Default for Star {
+    fn default() -> Self {
+        Self {
+            position: Point::new(140.0, 122.0),
+            flux: 1.0e6,
+        }
+    }
+}
+
+/// A companion of the target star (same turbulence, isoplanatic).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Companion {
+    /// Separation from the target star, pixels.
+    pub separation: f64,
+    /// Position angle, degrees from +x towards +y.
+    pub position_angle: f64,
+    /// Companion flux over the target's flux.
+    pub flux_ratio: f64,
+}
+
+impl Default for Companion {
+    fn default() -> Self {
+        Self {
+            separation: 30.0,
+            position_angle: 60.0,
+            flux_ratio: 0.7,
+        }
+    }
+}
+
+/// The three back-illuminated reference fibers.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct References {
+    /// Distance of each spot from the triangle centre, pixels.
+    pub circumradius: f64,
+    /// Angle of the first vertex, degrees from +x towards +y.
+    pub rotation: f64,
+    /// Flux of each spot, ADU per frame.
+    pub flux: f64,
+    /// Static aberration of each spot, rad rms (piston and tilt removed).
+    pub aberration_rms: f64,
+    /// Seed of the first spot's aberration screen (the others: +1, +2).
+    pub seed: u64,
+    /// Science fiber = triangle centre + offset, pixels.
+    pub offset: Point,
+    /// Side of each spot's FFT grid (same λ/D sampling), samples.
+    pub grid: usize,
+}
+
+impl Default for References {
+    fn default() -> Self {
+        Self {
+            circumradius: 18.0,
+            rotation: 30.0,
+            flux: 5.0e5,
+            aberration_rms: 0.3,
+            seed: 1001,
+            offset: Point::new(0.0, 0.0),
+            grid: 64,
+        }
+    }
+}
+
+/// Fast tip/tilt correction of the star (paper §2).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TipTilt {
+    /// Fraction of the screen's tilt removed (0..1).
+    pub gain: f64,
+}
+
+impl Default for TipTilt {
+    fn default() -> Self {
+        Self { gain: 1.0 }
+    }
+}
+
+/// A whole scene.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Scene {
+    /// A short label (also the FITS key SCENE).
+    pub name: String,
+    /// Image side, pixels (a power of two; also the FFT grid).
+    pub size: usize,
+    /// λ/D on the image, pixels.
+    pub sampling: f64,
+    /// Central obstruction, fraction of the pupil diameter.
+    pub obstruction: f64,
+    /// Frame period (= exposure time), seconds.
+    pub frame_period: f64,
+    /// UTC start of the sequence, `YYYY-MM-DDThh:mm:ss` (DATE-OBS base).
+    pub start_date: String,
+    pub turbulence: Turbulence,
+    pub star: Star,
+    pub companion: Option<Companion>,
+    pub references: References,
+    /// Science-fiber (stage) position at t = 0, pixels.
+    pub fiber_start: Point,
+    pub stage: StageParams,
+    pub detector: DetectorParams,
+    /// Star drift on the image, pixels per second.
+    pub drift: Point,
+    /// Fast tip/tilt on the star; absent = off.
+    pub tip_tilt: Option<TipTilt>,
+    /// Field rotation of the asterism relative to the sky, degrees/second.
+    pub field_rotation: f64,
+}
+
+impl Default for Scene {
+    fn default() -> Self {
+        Self {
+            name: "single".into(),
+            size: 256,
+            sampling: 6.3,
+            obstruction: 0.0,
+            frame_period: 0.05,
+            start_date: "2026-01-01T00:00:00".into(),
+            turbulence: Turbulence::default(),
+            star: Star::default(),
+            companion: None,
+            references: References::default(),
+            fiber_start: Point::new(110.0, 140.0),
+            stage: StageParams {
+                max_speed: 50.0,
+                ..StageParams::default()
+            },
+            detector: DetectorParams::default(),
+            drift: Point::new(0.0, 0.0),
+            tip_tilt: None,
+            field_rotation: 0.0,
+        }
+    }
+}
+
+/// A FITS header value.
+#[derive(Clone, Debug, PartialEq)]
+pub enum KeyValue {
+    Real(f64),
+    Text(String),
+}
+
+/// Names of the built-in presets.
+pub const PRESETS: [&str; 3] = ["single", "binary", "crossing"];
+
+impl Scene {
+    /// A built-in scene by name.
+    pub fn preset(name: &str) -> Option<Scene> {
+        let base = Scene::default();
+        match name {
+            // The paper's single star, 35 px (3.9 MFD) from the fiber, the
+            // star between two reference vertices.
+            "single" => Some(base),
+            "binary" => Some(Scene {
+                name: "binary".into(),
+                companion: Some(Companion::default()),
+                ..base
+            }),
+            // A vertex points at the star: the straight path of the fiber
+            // towards the star carries that spot over it.
+            "crossing" => {
+                let d = base.star.position - base.fiber_start;
+                Some(Scene {
+                    name: "crossing".into(),
+                    references: References {
+                        rotation: d.y.atan2(d.x).to_degrees(),
+                        ..References::default()
+                    },
+                    ..base
+                })
+            }
+            _ => None,
+        }
+    }
+
+    /// Parse a TOML scene (missing keys take the defaults of `single`).
+    pub fn from_toml_str(text: &str) -> Result<Scene, SceneError> {
+        Self::parse_named(text, "TOML")
+    }
+
+    fn parse_named(text: &str, source_name: &str) -> Result<Scene, SceneError> {
+        let scene: Scene = toml::from_str(text).map_err(|e| SceneError::Parse {
+            source_name: source_name.to_string(),
+            message: e.to_string(),
+        })?;
+        scene.validate()?;
+        Ok(scene)
+    }
+
+    /// The scene as TOML.
+    pub fn to_toml_string(&self) -> String {
+        toml::to_string_pretty(self).unwrap_or_default()
+    }
+
+    /// A preset name or the path of a TOML file (the one file access of the
+    /// simulator).
+    pub fn load(arg: &str) -> Result<Scene, SceneError> {
+        if let Some(s) = Self::preset(arg) {
+            return Ok(s);
+        }
+        let text = std::fs::read_to_string(arg).map_err(|e| SceneError::Io {
+            path: arg.to_string(),
+            reason: if e.kind() == std::io::ErrorKind::NotFound {
+                format!("no such file (and not a preset: {})", PRESETS.join(", "))
+            } else {
+                e.to_string()
+            },
+        })?;
+        Self::parse_named(&text, arg)
+    }
+
+    /// Pupil diameter on the FFT grid, pixels.
+    pub fn pupil_diameter(&self) -> f64 {
+        self.size as f64 / self.sampling
+    }
+
+    /// Check every value's range; the error names the field.
+    pub fn validate(&self) -> Result<(), SceneError> {
+        fn pos(field: &str, v: f64) -> Result<(), SceneError> {
+            if v.is_finite() && v > 0.0 {
+                Ok(())
+            } else {
+                Err(invalid(
+                    field,
+                    format!("must be a positive number, got {v}"),
+                ))
+            }
+        }
+        fn nonneg(field: &str, v: f64) -> Result<(), SceneError> {
+            if v.is_finite() && v >= 0.0 {
+                Ok(())
+            } else {
+                Err(invalid(field, format!("must be ≥ 0, got {v}")))
+            }
+        }
+        fn finite(field: &str, p: Point) -> Result<(), SceneError> {
+            if p.x.is_finite() && p.y.is_finite() {
+                Ok(())
+            } else {
+                Err(invalid(field, "must be finite"))
+            }
+        }
+        if !self.size.is_power_of_two() || !(32..=4096).contains(&self.size) {
+            return Err(invalid(
+                "size",
+                format!("must be a power of two from 32 to 4096, got {}", self.size),
+            ));
+        }
+        pos("sampling", self.sampling)?;
+        if self.sampling < 2.0 || self.pupil_diameter() < 4.0 {
+            return Err(invalid(
+                "sampling",
+                format!(
+                    "must be at least 2 (Nyquist) with a pupil of at least 4 px, got {}",
+                    self.sampling
+                ),
+            ));
+        }
+        if !(0.0..0.9).contains(&self.obstruction) {
+            return Err(invalid("obstruction", "must be in [0, 0.9)"));
+        }
+        pos("frame_period", self.frame_period)?;
+        let t = &self.turbulence;
+        pos("turbulence.d_over_r0", t.d_over_r0)?;
+        if let Some(a) = t.d_over_r0_ao {
+            pos("turbulence.d_over_r0_ao", a)?;
+        }
+        pos("turbulence.l0_over_d", t.l0_over_d)?;
+        finite("turbulence.wind", t.wind)?;
+        if !t.screen_size.is_power_of_two()
+            || (t.screen_size as f64) < self.pupil_diameter() + 2.0
+            || t.screen_size > 8192
+        {
+            return Err(invalid(
+                "turbulence.screen_size",
+                format!(
+                    "must be a power of two larger than the pupil ({:.1} px) and at most 8192, got {}",
+                    self.pupil_diameter(),
+                    t.screen_size
+                ),
+            ));
+        }
+        finite("star.position", self.star.position)?;
+        nonneg("star.flux", self.star.flux)?;
+        if let Some(c) = &self.companion {
+            nonneg("companion.separation", c.separation)?;
+            if !c.position_angle.is_finite() {
+                return Err(invalid("companion.position_angle", "must be finite"));
+            }
+            nonneg("companion.flux_ratio", c.flux_ratio)?;
+        }
+        let r = &self.references;
+        pos("references.circumradius", r.circumradius)?;
+        if !r.rotation.is_finite() {
+            return Err(invalid("references.rotation", "must be finite"));
+        }
+        nonneg("references.flux", r.flux)?;
+        nonneg("references.aberration_rms", r.aberration_rms)?;
+        finite("references.offset", r.offset)?;
+        if !r.grid.is_power_of_two() || !(16..=self.size).contains(&r.grid) {
+            return Err(invalid(
+                "references.grid",
+                format!("must be a power of two from 16 to size, got {}", r.grid),
+            ));
+        }
+        finite("fiber_start", self.fiber_start)?;
+        let s = &self.stage;
+        nonneg("stage.max_speed", s.max_speed)?;
+        nonneg("stage.max_accel", s.max_accel)?;
+        nonneg("stage.static_friction", s.static_friction)?;
+        if !(s.travel_min.is_finite() && s.travel_max.is_finite() && s.travel_min < s.travel_max) {
+            return Err(invalid(
+                "stage.travel_max",
+                "must be finite and above travel_min",
+            ));
+        }
+        let d = &self.detector;
+        if !d.bias.is_finite() {
+            return Err(invalid("detector.bias", "must be finite"));
+        }
+        nonneg("detector.read_noise", d.read_noise)?;
+        pos("detector.gain", d.gain)?;
+        nonneg("detector.hot_min", d.hot_min)?;
+        nonneg("detector.hot_max", d.hot_max)?;
+        pos("detector.saturation", d.saturation)?;
+        if d.hot_pixels > self.size * self.size {
+            return Err(invalid(
+                "detector.hot_pixels",
+                "more hot pixels than pixels",
+            ));
+        }
+        finite("drift", self.drift)?;
+        if let Some(tt) = &self.tip_tilt
+            && !(0.0..=1.0).contains(&tt.gain)
+        {
+            return Err(invalid(
+                "tip_tilt.gain",
+                format!("must be in [0, 1], got {}", tt.gain),
+            ));
+        }
+        if !self.field_rotation.is_finite() {
+            return Err(invalid("field_rotation", "must be finite"));
+        }
+        if !valid_start_date(&self.start_date) {
+            return Err(invalid(
+                "start_date",
+                format!("expected YYYY-MM-DDThh:mm:ss, got {:?}", self.start_date),
+            ));
+        }
+        Ok(())
+    }
+
+    /// The scene as FITS header cards (key ≤ 8 characters, value, comment).
+    pub fn fits_keys(&self) -> Vec<(String, KeyValue, String)> {
+        let mut k: Vec<(String, KeyValue, String)> = Vec::new();
+        let mut r = |key: &str, v: f64, c: &str| {
+            k.push((key.into(), KeyValue::Real(v), c.into()));
+        };
+        let t = &self.turbulence;
+        r("SAMPLING", self.sampling, "lambda/D on the image [px]");
+        r(
+            "OBSCUR",
+            self.obstruction,
+            "central obstruction [fraction of D]",
+        );
+        r("FRPERIOD", self.frame_period, "frame period [s]");
+        r("DOVERR0", t.d_over_r0, "D/r0 without AO");
+        r(
+            "DOVERR0A",
+            t.d_over_r0_ao.unwrap_or(t.d_over_r0),
+            "D/r0' of the AO model (= DOVERR0 if off)",
+        );
+        r("L0OVERD", t.l0_over_d, "outer scale / D");
+        r("WINDX", t.wind.x, "wind x [pupil px/frame]");
+        r("WINDY", t.wind.y, "wind y [pupil px/frame]");
+        r(
+            "SCRNSIZE",
+            t.screen_size as f64,
+            "turbulence screen side [px]",
+        );
+        r(
+            "STARX0",
+            self.star.position.x,
+            "star x at t=0 [px, 0-based]",
+        );
+        r(
+            "STARY0",
+            self.star.position.y,
+            "star y at t=0 [px, 0-based]",
+        );
+        r("STARFLUX", self.star.flux, "star flux [ADU/frame]");
+        if let Some(c) = &self.companion {
+            r("COMPSEP", c.separation, "companion separation [px]");
+            r("COMPPA", c.position_angle, "companion angle from +x [deg]");
+            r("COMPRAT", c.flux_ratio, "companion/star flux ratio");
+        }
+        let f = &self.references;
+        r("REFRAD", f.circumradius, "reference circumradius [px]");
+        r("REFROT", f.rotation, "reference first vertex angle [deg]");
+        r("REFFLUX", f.flux, "reference spot flux [ADU/frame]");
+        r(
+            "REFABER",
+            f.aberration_rms,
+            "reference aberration [rad rms]",
+        );
+        r("REFSEED", f.seed as f64, "reference aberration seed");
+        r("REFOFFX", f.offset.x, "fiber - triangle centre x [px]");
+        r("REFOFFY", f.offset.y, "fiber - triangle centre y [px]");
+        r(
+            "FIBX0",
+            self.fiber_start.x,
+            "science fiber x at t=0 [px, 0-based]",
+        );
+        r(
+            "FIBY0",
+            self.fiber_start.y,
+            "science fiber y at t=0 [px, 0-based]",
+        );
+        let s = &self.stage;
+        r("VMAX", s.max_speed, "stage max speed [px/s]");
+        r("AMAX", s.max_accel, "stage max acceleration [px/s2]");
+        r(
+            "FRICTION",
+            s.static_friction,
+            "stage static friction [px/s]",
+        );
+        let d = &self.detector;
+        r("BIAS", d.bias, "detector bias [ADU]");
+        r("RDNOISE", d.read_noise, "read noise [ADU rms]");
+        r(
+            "PHOTNOIS",
+            if d.photon_noise { 1.0 } else { 0.0 },
+            "photon noise on",
+        );
+        r("GAIN", d.gain, "gain [e-/ADU]");
+        r("NHOT", d.hot_pixels as f64, "number of hot pixels");
+        r("HOTSEED", d.hot_seed as f64, "hot pixel seed");
+        r("SATURATE", d.saturation, "saturation [ADU]");
+        r("DRIFTX", self.drift.x, "star drift x [px/s]");
+        r("DRIFTY", self.drift.y, "star drift y [px/s]");
+        r(
+            "TTGAIN",
+            self.tip_tilt.as_ref().map_or(0.0, |t| t.gain),
+            "fast tip/tilt gain (0 = off)",
+        );
+        r("ROTRATE", self.field_rotation, "field rotation [deg/s]");
+        k.insert(
+            0,
+            (
+                "SCENE".into(),
+                KeyValue::Text(self.name.clone()),
+                "simulated scene".into(),
+            ),
+        );
+        k
+    }
+}
+
+fn valid_start_date(s: &str) -> bool {
+    let b = s.as_bytes();
+    if b.len() != 19 {
+        return false;
+    }
+    let digits = [0, 1, 2, 3, 5, 6, 8, 9, 11, 12, 14, 15, 17, 18];
+    digits.iter().all(|&i| b[i].is_ascii_digit())
+        && b[4] == b'-'
+        && b[7] == b'-'
+        && b[10] == b'T'
+        && b[13] == b':'
+        && b[16] == b':'
+}
+
+/// DATE-OBS for `t` seconds after `start` (`YYYY-MM-DDThh:mm:ss`), with
+/// milliseconds. Uses the proleptic Gregorian calendar.
+pub fn date_obs(start: &str, t: f64) -> Option<String> {
+    if !valid_start_date(start) || !t.is_finite() || t < 0.0 {
+        return None;
+    }
+    let num = |a: usize, b: usize| start[a..b].parse::<i64>().ok();
+    let (y, mo, d) = (num(0, 4)?, num(5, 7)?, num(8, 10)?);
+    let (h, mi, s) = (num(11, 13)?, num(14, 16)?, num(17, 19)?);
+    let ms_total = ((h * 3600 + mi * 60 + s) as f64 * 1000.0 + (t * 1000.0).round()) as i64;
+    let days = days_from_civil(y, mo, d) + ms_total.div_euclid(86_400_000);
+    let ms = ms_total.rem_euclid(86_400_000);
+    let (y, mo, d) = civil_from_days(days);
+    Some(format!(
+        "{y:04}-{mo:02}-{d:02}T{:02}:{:02}:{:02}.{:03}",
+        ms / 3_600_000,
+        ms / 60_000 % 60,
+        ms / 1000 % 60,
+        ms % 1000
+    ))
+}
+
+// Day counts of the Gregorian calendar (H. Hinnant's civil algorithms).
+fn days_from_civil(y: i64, m: i64, d: i64) -> i64 {
+    let y = if m <= 2 { y - 1 } else { y };
+    let era = y.div_euclid(400);
+    let yoe = y - era * 400;
+    let mp = (m + 9) % 12;
+    let doy = (153 * mp + 2) / 5 + d - 1;
+    let doe = yoe * 365 + yoe / 4 - yoe / 100 + doy;
+    era * 146_097 + doe - 719_468
+}
+
+fn civil_from_days(z: i64) -> (i64, i64, i64) {
+    let z = z + 719_468;
+    let era = z.div_euclid(146_097);
+    let doe = z - era * 146_097;
+    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
+    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
+    let mp = (5 * doy + 2) / 153;
+    let d = doy - (153 * mp + 2) / 5 + 1;
+    let m = if mp < 10 { mp + 3 } else { mp - 9 };
+    let y = yoe + era * 400 + if m <= 2 { 1 } else { 0 };
+    (y, m, d)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn date_obs_rolls_over_days() {
+        assert_eq!(
+            date_obs("2026-12-31T23:59:59", 1.25).as_deref(),
+            Some("2027-01-01T00:00:00.250")
+        );
+        assert_eq!(
+            date_obs("2026-01-01T00:00:00", 0.05).as_deref(),
+            Some("2026-01-01T00:00:00.050")
+        );
+    }
+
+    #[test]
+    fn fits_keys_are_short() {
+        for (k, _, _) in Scene::preset("binary").unwrap().fits_keys() {
+            assert!(k.len() <= 8, "{k}");
+        }
+    }
+}

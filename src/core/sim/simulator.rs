@@ -1,0 +1,323 @@
+//! The simulator: renders the acquisition-camera frame of a scene and
+//! advances it by one frame period (paper §2).
+//!
+//! `step` renders the current state (star fields through the evolving
+//! screen, reference spots if lit, detector) and then advances turbulence,
+//! drift and the stage. Reference spots are static PSFs: each is computed on
+//! a small FFT grid with the same λ/D sampling and placed with an exact
+//! sub-pixel tilt, and only recomputed when the stage (or the field
+//! rotation) moved them. All randomness comes from seeds: the same seed
+//! gives bit-identical frames.
+
+use super::detector::Detector;
+use super::optics::{PsfEngine, Pupil, remove_tilt};
+use super::scene::{Scene, SceneError, date_obs};
+use super::screen::{PhaseScreen, ScreenParams};
+use super::stage::StageModel;
+use crate::core::frame::{Frame, FrameMeta, Point, StarField};
+use ndarray::Array2;
+use num_complex::Complex32;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+
+/// Seeds of the independent random streams, derived from the run seed.
+const SCREEN_STREAM: u64 = 0x5343_5245_454e;
+const NOISE_STREAM: u64 = 0x4e4f_4953_45;
+
+/// Three static reference-fiber spots.
+struct RefSpots {
+    engine: PsfEngine,
+    phases: Vec<Array2<f32>>,
+    flux: f64,
+    /// (image x0, image y0, intensity tile) of each spot.
+    tiles: Vec<(i64, i64, Array2<f32>)>,
+    /// Spot positions the tiles were made for.
+    cached: Option<[Point; 3]>,
+}
+
+impl RefSpots {
+    fn new(scene: &Scene) -> Self {
+        let r = &scene.references;
+        let g = r.grid;
+        let pupil = Pupil::new(g, scene.sampling, scene.obstruction);
+        let side = pupil.side();
+        let phases = (0..3)
+            .map(|i| {
+                let params = ScreenParams {
+                    n: g,
+                    r0: 1.0,
+                    l0: g as f64,
+                    subharmonics: false,
+                };
+                let screen = PhaseScreen::from_seed(params, r.seed.wrapping_add(i));
+                let mut ph = Array2::zeros((side, side));
+                screen.sample_into(0.0, 0.0, 1.0, &mut ph);
+                remove_tilt(&pupil, &mut ph, 1.0);
+                let (mut s2, mut cnt) = (0.0f64, 0.0f64);
+                for (a, p) in pupil.amp.iter().zip(ph.iter()) {
+                    if *a != 0.0 {
+                        s2 += (*p as f64).powi(2);
+                        cnt += 1.0;
+                    }
+                }
+                let rms = (s2 / cnt.max(1.0)).sqrt();
+                let k = if rms > 0.0 {
+                    r.aberration_rms / rms
+                } else {
+                    0.0
+                };
+                ph.mapv_inplace(|v| v * k as f32);
+                ph
+            })
+            .collect();
+        Self {
+            tiles: (0..3).map(|_| (0, 0, Array2::zeros((g, g)))).collect(),
+            engine: PsfEngine::new(pupil),
+            phases,
+            flux: r.flux,
+            cached: None,
+        }
+    }
+
+    fn place(&mut self, spots: [Point; 3]) {
+        if self.cached == Some(spots) {
+            return;
+        }
+        let g = self.engine.n();
+        let h = (g / 2) as f64;
+        for (i, p) in spots.iter().enumerate() {
+            let (fx, fy) = (p.x.floor(), p.y.floor());
+            let local = Point::new(h + p.x - fx, h + p.y - fy);
+            let (x0, y0, tile) = &mut self.tiles[i];
+            *x0 = fx as i64 - g as i64 / 2;
+            *y0 = fy as i64 - g as i64 / 2;
+            self.engine
+                .intensity(self.phases[i].view(), local, self.flux, tile);
+        }
+        self.cached = Some(spots);
+    }
+
+    fn add_to(&self, image: &mut Array2<f32>) {
+        let (ny, nx) = (image.nrows() as i64, image.ncols() as i64);
+        for (x0, y0, tile) in &self.tiles {
+            for ((j, i), v) in tile.indexed_iter() {
+                let (x, y) = (x0 + i as i64, y0 + j as i64);
+                if (0..nx).contains(&x) && (0..ny).contains(&y) {
+                    image[[y as usize, x as usize]] += v;
+                }
+            }
+        }
+    }
+}
+
+/// The in-process camera + stage simulator.
+pub struct Simulator {
+    scene: Scene,
+    seed: u64,
+    engine: PsfEngine,
+    screen: PhaseScreen,
+    phase: Array2<f32>,
+    ao_scale: f64,
+    refs: RefSpots,
+    detector: Detector,
+    noise: ChaCha8Rng,
+    stage: StageModel,
+    refs_on: bool,
+    index: u64,
+    t: f64,
+}
+
+impl Simulator {
+    /// A simulator of `scene` (validated) with run seed `seed`.
+    pub fn new(scene: Scene, seed: u64) -> Result<Self, SceneError> {
+        scene.validate()?;
+        let n = scene.size;
+        let pupil = Pupil::new(n, scene.sampling, scene.obstruction);
+        let side = pupil.side();
+        let d = pupil.diameter;
+        let t = &scene.turbulence;
+        let params = ScreenParams {
+            n: t.screen_size,
+            r0: d / t.d_over_r0,
+            l0: t.l0_over_d * d,
+            subharmonics: t.subharmonics,
+        };
+        let screen = PhaseScreen::from_seed(params, seed ^ SCREEN_STREAM);
+        // r0 → r0′: the phase scales as r0^(−5/6).
+        let ao_scale = t
+            .d_over_r0_ao
+            .map_or(1.0, |a| (a / t.d_over_r0).powf(5.0 / 6.0));
+        let detector = Detector::new(scene.detector.clone(), n, n);
+        let stage = StageModel::new(scene.stage.clone(), scene.fiber_start);
+        Ok(Self {
+            refs: RefSpots::new(&scene),
+            engine: PsfEngine::new(pupil),
+            screen,
+            phase: Array2::zeros((side, side)),
+            ao_scale,
+            detector,
+            noise: ChaCha8Rng::seed_from_u64(seed ^ NOISE_STREAM),
+            stage,
+            refs_on: false,
+            index: 0,
+            t: 0.0,
+            seed,
+            scene,
+        })
+    }
+
+    pub fn scene(&self) -> &Scene {
+        &self.scene
+    }
+
+    pub fn seed(&self) -> u64 {
+        self.seed
+    }
+
+    /// Frame period (= exposure time), seconds.
+    pub fn frame_period(&self) -> f64 {
+        self.scene.frame_period
+    }
+
+    /// Index of the next frame `step` renders.
+    pub fn frame_index(&self) -> u64 {
+        self.index
+    }
+
+    /// Time of the next frame, seconds.
+    pub fn time(&self) -> f64 {
+        self.t
+    }
+
+    pub fn set_refs(&mut self, on: bool) {
+        self.refs_on = on;
+    }
+
+    pub fn refs_on(&self) -> bool {
+        self.refs_on
+    }
+
+    pub fn stage(&self) -> &StageModel {
+        &self.stage
+    }
+
+    pub fn stage_mut(&mut self) -> &mut StageModel {
+        &mut self.stage
+    }
+
+    /// Put the science fiber at `p` (a stage that lives elsewhere).
+    pub fn set_stage_position(&mut self, p: Point) {
+        self.stage.teleport(p);
+    }
+
+    /// The detector (hot-pixel map).
+    pub fn detector(&self) -> &Detector {
+        &self.detector
+    }
+
+    /// Input positions of the stars at the current time: target first, then
+    /// the companion if any.
+    pub fn star_positions(&self) -> Vec<Point> {
+        let target = self.scene.star.position + self.scene.drift * self.t;
+        let mut v = vec![target];
+        if let Some(c) = &self.scene.companion {
+            let a = c.position_angle.to_radians();
+            v.push(target + Point::new(a.cos(), a.sin()) * c.separation);
+        }
+        v
+    }
+
+    fn star_fluxes(&self) -> Vec<(String, f64)> {
+        let mut v = vec![("star".to_string(), self.scene.star.flux)];
+        if let Some(c) = &self.scene.companion {
+            v.push(("companion".to_string(), self.scene.star.flux * c.flux_ratio));
+        }
+        v
+    }
+
+    /// Where the three reference spots are now (they move with the stage
+    /// and rotate with the field).
+    pub fn reference_positions(&self) -> [Point; 3] {
+        let r = &self.scene.references;
+        let rot = (self.scene.field_rotation * self.t).to_radians();
+        let (c, s) = (rot.cos(), rot.sin());
+        let off = Point::new(
+            c * r.offset.x - s * r.offset.y,
+            s * r.offset.x + c * r.offset.y,
+        );
+        let centre = self.stage.position() - off;
+        let a0 = r.rotation.to_radians() + rot;
+        std::array::from_fn(|i| {
+            let a = a0 + i as f64 * 2.0 * std::f64::consts::PI / 3.0;
+            centre + Point::new(a.cos(), a.sin()) * r.circumradius
+        })
+    }
+
+    /// The pupil phase the star sees now (radians, the pupil's bounding box),
+    /// AO model and fast tip/tilt applied.
+    pub fn current_phase(&mut self) -> &Array2<f32> {
+        self.screen
+            .sample_into(0.0, 0.0, self.ao_scale, &mut self.phase);
+        if let Some(tt) = &self.scene.tip_tilt {
+            remove_tilt(self.engine.pupil(), &mut self.phase, tt.gain);
+        }
+        &self.phase
+    }
+
+    /// Render the current frame, then advance by one frame period.
+    pub fn step(&mut self) -> Frame {
+        let n = self.scene.size;
+        let mut image = Array2::<f32>::zeros((n, n));
+        self.current_phase();
+        let positions = self.star_positions();
+        let mut fields = Vec::with_capacity(positions.len());
+        for (pos, (name, flux)) in positions.into_iter().zip(self.star_fluxes()) {
+            let mut field = Array2::<Complex32>::zeros((n, n));
+            self.engine
+                .render(self.phase.view(), pos, flux, &mut field, Some(&mut image));
+            fields.push(StarField {
+                name,
+                flux,
+                position: pos,
+                origin: (0, 0),
+                field,
+            });
+        }
+        if self.refs_on {
+            let spots = self.reference_positions();
+            self.refs.place(spots);
+            self.refs.add_to(&mut image);
+        }
+        self.detector.apply(&mut image, &mut self.noise);
+        let meta = FrameMeta {
+            index: self.index,
+            t: self.t,
+            exptime: self.scene.frame_period,
+            date_obs: date_obs(&self.scene.start_date, self.t),
+            refs_on: Some(self.refs_on),
+            fiber: Some(self.stage.position()),
+            seed: Some(self.seed),
+            source: Some(format!(
+                "simulator scene {} seed {}",
+                self.scene.name, self.seed
+            )),
+        };
+        self.advance();
+        Frame {
+            meta,
+            image,
+            fields,
+        }
+    }
+
+    /// Advance turbulence, time and stage by one frame period without
+    /// rendering.
+    pub fn advance(&mut self) {
+        let dt = self.scene.frame_period;
+        let w = self.scene.turbulence.wind;
+        self.screen.advance(w.x, w.y);
+        self.stage.step(dt);
+        self.index += 1;
+        self.t = self.index as f64 * dt;
+    }
+}
