@@ -5,6 +5,7 @@
 //! so the same code runs in the TUI, headless and in tests.
 
 pub mod control;
+pub mod coupling;
 pub mod detect;
 pub mod frame;
 pub mod matched;
