@@ -6,4 +6,5 @@
 
 pub mod detect;
 pub mod frame;
+pub mod identify;
 pub mod sim;

@@ -1,0 +1,799 @@
+//! Laplacian-of-Gaussian blob finding, equal to scikit-image 0.26
+//! `skimage.feature.blob_log` for the same parameters (paper §2.1).
+//!
+//! The scale space is built the way scipy's `gaussian_laplace` builds it, so
+//! the responses are the same numbers, not just similar ones:
+//!
+//! - σ list in single precision (skimage works in the image's float32):
+//!   `linspace(min, max, n)` or `logspace(log10 min, log10 max, n)`, both
+//!   endpoints included.
+//! - response `−σ²·∇²G∗I` = −σ²·(A + B), A = 2nd-derivative kernel along
+//!   rows (axis 0) then Gaussian along columns, B = Gaussian along rows then
+//!   2nd-derivative along columns. Kernels of radius `int(4σ + 0.5)`:
+//!   `g = exp(−x²/2σ²)` normalised to sum 1 and `g₂ = (x²/σ⁴ − 1/σ²)·g`, in
+//!   double precision. Each 1-D pass accumulates in double exactly as
+//!   scipy's `correlate1d` does for a symmetric kernel
+//!   (`w₀x₀ + Σ_{k=r..1} w_k (x₋ₖ + x₊ₖ)`, outermost tap first) with the
+//!   'reflect' border (d c b a | a b c d), and rounds to float32 between
+//!   passes, as scipy stores each pass in the float32 output.
+//! - peaks: voxels equal to the 3×3×3 maximum ('nearest' edges, so the
+//!   image border and the first and last σ can hold peaks), strictly above
+//!   the threshold, sorted by descending response (stable, ties in C order of
+//!   the (row, col, σ) cube); a constant cube has none.
+//! - pruning: for each pair closer than 2·√2·σ_max, the overlap of the two
+//!   discs of radius √2σ (a fraction of the smaller disc, with the larger
+//!   radius normalised to 1, in skimage's mixed float32/float64 arithmetic);
+//!   above `overlap` the smaller σ goes, on equal σ the first of the pair.
+//!
+//! One deliberate difference: skimage visits the overlapping pairs in the
+//! order of a Python set, we visit them in lexicographic (i, j) order. The
+//! two agree unless three or more blobs overlap in a chain.
+//!
+//! Speed: the scales are independent and split over the available cores
+//! (`std::thread::scope`); each pass is a plain loop over contiguous rows the
+//! compiler vectorises; on x86-64 the same loops are also compiled for AVX2
+//! and chosen at run time. Vectorising element-wise double arithmetic does
+//! not change a single rounding, so every path gives the same bits.
+
+use serde::{Deserialize, Serialize};
+
+use super::{DetectError, check_image};
+use crate::core::frame::Image;
+
+/// Parameters of [`blob_log`], named as in scikit-image.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct LogParams {
+    /// Smallest Gaussian σ, pixels (> 0).
+    pub min_sigma: f64,
+    /// Largest Gaussian σ, pixels (≥ `min_sigma`).
+    pub max_sigma: f64,
+    /// Number of scales (≥ 1).
+    pub num_sigma: usize,
+    /// Absolute threshold on the scale-normalised response, ADU (≥ 0).
+    pub threshold: f64,
+    /// Optional relative threshold: the effective threshold is
+    /// `max(threshold, threshold_rel · max response)`; in [0, 1].
+    pub threshold_rel: Option<f64>,
+    /// Overlap fraction above which the smaller blob is dropped, in [0, 1].
+    pub overlap: f64,
+    /// Logarithmically spaced σ instead of linear.
+    pub log_scale: bool,
+}
+
+impl Default for LogParams {
+    /// Defaults for the default scene (σ 1–6 px, 10 scales, 30 ADU).
+    fn default() -> Self {
+        Self {
+            min_sigma: 1.0,
+            max_sigma: 6.0,
+            num_sigma: 10,
+            threshold: 30.0,
+            threshold_rel: None,
+            overlap: 0.5,
+            log_scale: false,
+        }
+    }
+}
+
+impl LogParams {
+    /// Check every field; the error names the parameter and the bad value.
+    pub fn validate(&self) -> Result<(), DetectError> {
+        let positive = |name: &'static str, v: f64| {
+            if v.is_finite() && v > 0.0 {
+                Ok(())
+            } else {
+                Err(DetectError::param(
+                    name,
+                    v,
+                    "expected a finite σ > 0 pixels",
+                ))
+            }
+        };
+        positive("min_sigma", self.min_sigma)?;
+        positive("max_sigma", self.max_sigma)?;
+        if self.min_sigma > self.max_sigma {
+            return Err(DetectError::param(
+                "min_sigma",
+                self.min_sigma,
+                format!("must not exceed max_sigma ({})", self.max_sigma),
+            ));
+        }
+        if self.num_sigma == 0 {
+            return Err(DetectError::param(
+                "num_sigma",
+                self.num_sigma,
+                "expected at least 1 scale",
+            ));
+        }
+        if !(self.threshold.is_finite() && self.threshold >= 0.0) {
+            return Err(DetectError::param(
+                "threshold",
+                self.threshold,
+                "expected a finite value ≥ 0",
+            ));
+        }
+        if let Some(rel) = self.threshold_rel
+            && !((0.0..=1.0).contains(&rel))
+        {
+            return Err(DetectError::param(
+                "threshold_rel",
+                rel,
+                "expected a fraction in [0, 1]",
+            ));
+        }
+        if !((0.0..=1.0).contains(&self.overlap)) {
+            return Err(DetectError::param(
+                "overlap",
+                self.overlap,
+                "expected a fraction in [0, 1]",
+            ));
+        }
+        Ok(())
+    }
+
+    /// The σ list exactly as skimage computes it for a float32 image.
+    pub fn sigmas(&self) -> Vec<f32> {
+        let n = self.num_sigma;
+        let (lo, hi) = if self.log_scale {
+            (
+                (self.min_sigma as f32).log10(),
+                (self.max_sigma as f32).log10(),
+            )
+        } else {
+            (self.min_sigma as f32, self.max_sigma as f32)
+        };
+        let lin = linspace_f32(lo, hi, n);
+        if self.log_scale {
+            lin.into_iter().map(|e| 10f32.powf(e)).collect()
+        } else {
+            lin
+        }
+    }
+}
+
+/// numpy's `linspace` in float32: `i·step + start`, the last value `stop`.
+fn linspace_f32(start: f32, stop: f32, n: usize) -> Vec<f32> {
+    if n == 1 {
+        return vec![start];
+    }
+    let step = (stop - start) / (n - 1) as f32;
+    let mut v: Vec<f32> = (0..n).map(|i| i as f32 * step + start).collect();
+    v[n - 1] = stop;
+    v
+}
+
+/// One `blob_log` detection: the integer peak and its scale.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct LogPeak {
+    /// Row (y) of the peak voxel.
+    pub row: usize,
+    /// Column (x) of the peak voxel.
+    pub col: usize,
+    /// σ of the peak's scale, pixels (float32 as skimage reports it).
+    pub sigma: f32,
+    /// Scale-normalised response `−σ²∇²G∗I` at the peak, ADU.
+    pub response: f32,
+}
+
+/// Gaussian (order 0) and second-derivative (order 2) kernels for one σ,
+/// as scipy's `_gaussian_kernel1d` builds them; half kernels, `w[k]` is
+/// the weight at offset ±k.
+#[derive(Clone, Debug)]
+pub(crate) struct Kernels {
+    pub r: usize,
+    pub g0: Vec<f64>,
+    pub g2: Vec<f64>,
+}
+
+impl Kernels {
+    pub(crate) fn new(sigma: f32) -> Self {
+        // lw = int(truncate·sd + 0.5) with sd = float(sigma).
+        let r = (4.0 * sigma as f64 + 0.5) as usize;
+        // sigma is a numpy float32 scalar: sigma² and −0.5/sigma² in float32,
+        // times the integer x² array in float64.
+        let s2 = sigma * sigma;
+        let c = (-0.5f32 / s2) as f64;
+        let n = 2 * r + 1;
+        let phi: Vec<f64> = (0..n)
+            .map(|i| {
+                let x = i as i64 - r as i64;
+                (c * (x * x) as f64).exp()
+            })
+            .collect();
+        let sum = pairwise_sum(&phi);
+        let full0: Vec<f64> = phi.iter().map(|p| p / sum).collect();
+        // q(x) = p + x²·p², p = −1/σ² (double of the float32 σ²).
+        let p = 1.0 / -(s2 as f64);
+        let pp = p * p;
+        let g0: Vec<f64> = full0[r..].to_vec();
+        let g2: Vec<f64> = (0..=r)
+            .map(|k| {
+                let x2 = (k * k) as f64;
+                (p + x2 * pp) * full0[r + k]
+            })
+            .collect();
+        Self { r, g0, g2 }
+    }
+}
+
+/// numpy's pairwise summation for a short contiguous float64 array.
+fn pairwise_sum(a: &[f64]) -> f64 {
+    let n = a.len();
+    if n < 8 {
+        return a.iter().fold(0.0, |s, v| s + v);
+    }
+    if n > 128 {
+        let half = (n / 2) & !7;
+        return pairwise_sum(&a[..half]) + pairwise_sum(&a[half..]);
+    }
+    let mut r = [0.0f64; 8];
+    r.copy_from_slice(&a[..8]);
+    let mut i = 8;
+    while i < n - n % 8 {
+        for j in 0..8 {
+            r[j] += a[i + j];
+        }
+        i += 8;
+    }
+    let mut res = ((r[0] + r[1]) + (r[2] + r[3])) + ((r[4] + r[5]) + (r[6] + r[7]));
+    while i < n {
+        res += a[i];
+        i += 1;
+    }
+    res
+}
+
+/// scipy's 'reflect' border: index `i` of a line of length `n`
+/// (d c b a | a b c d | d c b a ...).
+#[inline]
+pub(crate) fn reflect(i: isize, n: usize) -> usize {
+    let n2 = 2 * n as isize;
+    let m = i.rem_euclid(n2);
+    if m >= n as isize {
+        (n2 - 1 - m) as usize
+    } else {
+        m as usize
+    }
+}
+
+/// Scratch buffers for one thread's scales.
+struct Scratch {
+    /// Vertical passes: order-0 and order-2 along rows (float32 as scipy
+    /// stores them).
+    v0: Vec<f32>,
+    v2: Vec<f32>,
+    acc0: Vec<f64>,
+    acc2: Vec<f64>,
+    pad0: Vec<f64>,
+    pad2: Vec<f64>,
+}
+
+impl Scratch {
+    fn new(nx: usize, ny: usize) -> Self {
+        Self {
+            v0: vec![0.0; nx * ny],
+            v2: vec![0.0; nx * ny],
+            acc0: vec![0.0; nx],
+            acc2: vec![0.0; nx],
+            pad0: Vec::new(),
+            pad2: Vec::new(),
+        }
+    }
+}
+
+/// `−σ²∇²G∗I` for one σ on a row-major `nx × ny` image, scipy's way
+/// ('reflect' border at the image edges).
+pub(crate) fn log_response(img: &[f32], nx: usize, ny: usize, sigma: f32) -> Vec<f32> {
+    let mut scratch = Scratch::new(nx, ny);
+    scale_plane(img, nx, ny, sigma, &mut scratch)
+}
+
+/// One plane of the scale space: `−σ²∇²G∗I` for one σ, row-major.
+fn scale_plane(img: &[f32], nx: usize, ny: usize, sigma: f32, s: &mut Scratch) -> Vec<f32> {
+    let k = Kernels::new(sigma);
+    let mut out = vec![0.0f32; nx * ny];
+    simd::vertical(img, nx, ny, &k, s);
+    let s2 = sigma * sigma;
+    let r = k.r;
+    s.pad0.resize(nx + 2 * r, 0.0);
+    s.pad2.resize(nx + 2 * r, 0.0);
+    for y in 0..ny {
+        let row0 = &s.v0[y * nx..(y + 1) * nx];
+        let row2 = &s.v2[y * nx..(y + 1) * nx];
+        for (j, (p0, p2)) in s.pad0.iter_mut().zip(s.pad2.iter_mut()).enumerate() {
+            let src = reflect(j as isize - r as isize, nx);
+            *p0 = row0[src] as f64;
+            *p2 = row2[src] as f64;
+        }
+        simd::horizontal_row(
+            &s.pad2,
+            &s.pad0,
+            &k,
+            &mut s.acc0,
+            &mut s.acc2,
+            s2,
+            &mut out[y * nx..(y + 1) * nx],
+        );
+    }
+    out
+}
+
+/// The inner loops, written once and compiled for the baseline and (on
+/// x86-64) AVX2. No fused multiply-add anywhere: the results must round
+/// exactly like scipy's.
+mod simd {
+    use super::{Kernels, Scratch, reflect};
+
+    #[inline(always)]
+    fn vertical_body(img: &[f32], nx: usize, ny: usize, k: &Kernels, s: &mut Scratch) {
+        let r = k.r;
+        for y in 0..ny {
+            let row = &img[y * nx..(y + 1) * nx];
+            let (w00, w20) = (k.g0[0], k.g2[0]);
+            for ((a0, a2), &v) in s.acc0.iter_mut().zip(s.acc2.iter_mut()).zip(row) {
+                *a0 = v as f64 * w00;
+                *a2 = v as f64 * w20;
+            }
+            for j in (1..=r).rev() {
+                let ya = reflect(y as isize - j as isize, ny);
+                let yb = reflect(y as isize + j as isize, ny);
+                let a = &img[ya * nx..(ya + 1) * nx];
+                let b = &img[yb * nx..(yb + 1) * nx];
+                let (c0, c2) = (k.g0[j], k.g2[j]);
+                for (((a0, a2), &va), &vb) in s.acc0.iter_mut().zip(s.acc2.iter_mut()).zip(a).zip(b)
+                {
+                    let sum = va as f64 + vb as f64;
+                    *a0 += sum * c0;
+                    *a2 += sum * c2;
+                }
+            }
+            let o0 = &mut s.v0[y * nx..(y + 1) * nx];
+            for (o, a) in o0.iter_mut().zip(&s.acc0) {
+                *o = *a as f32;
+            }
+            let o2 = &mut s.v2[y * nx..(y + 1) * nx];
+            for (o, a) in o2.iter_mut().zip(&s.acc2) {
+                *o = *a as f32;
+            }
+        }
+    }
+
+    /// One output row: A = g0 along the row of the order-2 vertical pass,
+    /// B = g2 along the row of the order-0 vertical pass, then
+    /// `(−(A + B))·σ²` in float32.
+    #[inline(always)]
+    #[allow(clippy::too_many_arguments)]
+    fn horizontal_body(
+        pad_a: &[f64],
+        pad_b: &[f64],
+        k: &Kernels,
+        acc_a: &mut [f64],
+        acc_b: &mut [f64],
+        s2: f32,
+        out: &mut [f32],
+    ) {
+        let r = k.r;
+        let nx = out.len();
+        let (wa0, wb0) = (k.g0[0], k.g2[0]);
+        for (x, (aa, ab)) in acc_a.iter_mut().zip(acc_b.iter_mut()).enumerate() {
+            *aa = pad_a[x + r] * wa0;
+            *ab = pad_b[x + r] * wb0;
+        }
+        for j in (1..=r).rev() {
+            let (ca, cb) = (k.g0[j], k.g2[j]);
+            let la = &pad_a[r - j..r - j + nx];
+            let ra = &pad_a[r + j..r + j + nx];
+            for ((acc, &l), &rr) in acc_a.iter_mut().zip(la).zip(ra) {
+                *acc += (l + rr) * ca;
+            }
+            let lb = &pad_b[r - j..r - j + nx];
+            let rb = &pad_b[r + j..r + j + nx];
+            for ((acc, &l), &rr) in acc_b.iter_mut().zip(lb).zip(rb) {
+                *acc += (l + rr) * cb;
+            }
+        }
+        for ((o, &a), &b) in out.iter_mut().zip(acc_a.iter()).zip(acc_b.iter()) {
+            let lap = a as f32 + b as f32;
+            *o = -lap * s2;
+        }
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    fn vertical_avx2(img: &[f32], nx: usize, ny: usize, k: &Kernels, s: &mut Scratch) {
+        vertical_body(img, nx, ny, k, s)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    #[allow(clippy::too_many_arguments)]
+    fn horizontal_avx2(
+        pad_a: &[f64],
+        pad_b: &[f64],
+        k: &Kernels,
+        acc_a: &mut [f64],
+        acc_b: &mut [f64],
+        s2: f32,
+        out: &mut [f32],
+    ) {
+        horizontal_body(pad_a, pad_b, k, acc_a, acc_b, s2, out)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    fn has_avx2() -> bool {
+        std::is_x86_feature_detected!("avx2")
+    }
+
+    pub(super) fn vertical(img: &[f32], nx: usize, ny: usize, k: &Kernels, s: &mut Scratch) {
+        #[cfg(target_arch = "x86_64")]
+        if has_avx2() {
+            // SAFETY: the CPU supports AVX2 (checked above); the function
+            // is plain safe Rust compiled with that feature enabled.
+            return unsafe { vertical_avx2(img, nx, ny, k, s) };
+        }
+        vertical_body(img, nx, ny, k, s)
+    }
+
+    pub(super) fn horizontal_row(
+        pad_a: &[f64],
+        pad_b: &[f64],
+        k: &Kernels,
+        acc_a: &mut [f64],
+        acc_b: &mut [f64],
+        s2: f32,
+        out: &mut [f32],
+    ) {
+        #[cfg(target_arch = "x86_64")]
+        if has_avx2() {
+            // SAFETY: as in `vertical`.
+            return unsafe { horizontal_avx2(pad_a, pad_b, k, acc_a, acc_b, s2, out) };
+        }
+        horizontal_body(pad_a, pad_b, k, acc_a, acc_b, s2, out)
+    }
+}
+
+/// The scale space: one row-major plane per σ.
+pub fn scale_space(image: &Image, sigmas: &[f32]) -> Vec<Vec<f32>> {
+    let (ny, nx) = image.dim();
+    let std_img;
+    let img: &[f32] = match image.as_slice() {
+        Some(s) => s,
+        None => {
+            std_img = image.iter().copied().collect::<Vec<f32>>();
+            &std_img
+        }
+    };
+    // Cost of a scale ∝ (r + 1); split the scales into balanced groups.
+    let cost: Vec<usize> = sigmas
+        .iter()
+        .map(|&s| (4.0 * s as f64 + 0.5) as usize + 1)
+        .collect();
+    let total: usize = cost.iter().sum::<usize>() * nx * ny;
+    let cores = std::thread::available_parallelism()
+        .map(|n| n.get())
+        .unwrap_or(1);
+    let groups = if total < 2_000_000 {
+        1
+    } else {
+        cores.min(sigmas.len()).max(1)
+    };
+    let mut assign = vec![0usize; sigmas.len()];
+    let mut load = vec![0usize; groups];
+    let mut order: Vec<usize> = (0..sigmas.len()).collect();
+    order.sort_by(|&a, &b| cost[b].cmp(&cost[a]));
+    for i in order {
+        let g = (0..groups).min_by_key(|&g| load[g]).unwrap_or(0);
+        assign[i] = g;
+        load[g] += cost[i];
+    }
+    let run_group = |g: usize| -> Vec<(usize, Vec<f32>)> {
+        let mut scratch = Scratch::new(nx, ny);
+        (0..sigmas.len())
+            .filter(|&i| assign[i] == g)
+            .map(|i| (i, scale_plane(img, nx, ny, sigmas[i], &mut scratch)))
+            .collect()
+    };
+    let mut planes: Vec<Vec<f32>> = vec![Vec::new(); sigmas.len()];
+    let results: Vec<Vec<(usize, Vec<f32>)>> = if groups == 1 {
+        vec![run_group(0)]
+    } else {
+        std::thread::scope(|sc| {
+            let handles: Vec<_> = (1..groups)
+                .map(|g| {
+                    let f = &run_group;
+                    sc.spawn(move || f(g))
+                })
+                .collect();
+            let mut res = vec![run_group(0)];
+            for h in handles {
+                // A worker only runs the loops above; if it panicked, so
+                // would the same work here: redo it on this thread.
+                res.push(h.join().unwrap_or_default());
+            }
+            res
+        })
+    };
+    for group in results {
+        for (i, plane) in group {
+            planes[i] = plane;
+        }
+    }
+    // Any group lost to a panicking worker is recomputed here.
+    let mut scratch = Scratch::new(nx, ny);
+    for (i, p) in planes.iter_mut().enumerate() {
+        if p.is_empty() {
+            *p = scale_plane(img, nx, ny, sigmas[i], &mut scratch);
+        }
+    }
+    planes
+}
+
+/// `skimage.feature.blob_log(image, min_sigma, max_sigma, num_sigma,
+/// threshold, overlap, log_scale, threshold_rel=…)` on a float image.
+///
+/// Returns the blobs in skimage's order (descending response) with integer
+/// positions and the σ of their scale.
+pub fn blob_log(image: &Image, params: &LogParams) -> Result<Vec<LogPeak>, DetectError> {
+    params.validate()?;
+    check_image(image)?;
+    let (ny, nx) = image.dim();
+    let sigmas = params.sigmas();
+    let cube = scale_space(image, &sigmas);
+    let mut thr = params.threshold as f32;
+    if let Some(rel) = params.threshold_rel {
+        let max = cube
+            .iter()
+            .flat_map(|p| p.iter())
+            .fold(f32::NEG_INFINITY, |m, &v| m.max(v));
+        thr = thr.max(rel as f32 * max);
+    }
+    let mut peaks = local_maxima(&cube, nx, ny, thr);
+    if peaks.is_empty() {
+        return Ok(Vec::new());
+    }
+    // skimage: if every voxel equals its neighbourhood maximum (a constant
+    // cube) there are no peaks.
+    let first = cube[0][0];
+    if cube.iter().all(|p| p.iter().all(|&v| v == first)) {
+        return Ok(Vec::new());
+    }
+    let ns = sigmas.len();
+    // Descending response, ties in C order of the (row, col, σ) cube.
+    peaks.sort_by(|a, b| {
+        b.3.total_cmp(&a.3)
+            .then_with(|| ((a.0 * nx + a.1) * ns + a.2).cmp(&((b.0 * nx + b.1) * ns + b.2)))
+    });
+    let mut blobs: Vec<(f32, f32, f32)> = peaks
+        .iter()
+        .map(|&(y, x, s, _)| (y as f32, x as f32, sigmas[s]))
+        .collect();
+    prune(&mut blobs, params.overlap as f32);
+    Ok(peaks
+        .iter()
+        .zip(&blobs)
+        .filter(|(_, b)| b.2 > 0.0)
+        .map(|(&(y, x, s, v), _)| LogPeak {
+            row: y,
+            col: x,
+            sigma: sigmas[s],
+            response: v,
+        })
+        .collect())
+}
+
+/// Voxels equal to their 3×3×3 neighbourhood maximum ('nearest' edges) and
+/// strictly above `thr`: (row, col, scale, response).
+fn local_maxima(
+    cube: &[Vec<f32>],
+    nx: usize,
+    ny: usize,
+    thr: f32,
+) -> Vec<(usize, usize, usize, f32)> {
+    let ns = cube.len();
+    let mut out = Vec::new();
+    for s in 0..ns {
+        let plane = &cube[s];
+        let s_lo = s.saturating_sub(1);
+        let s_hi = (s + 1).min(ns - 1);
+        for y in 0..ny {
+            let row = &plane[y * nx..(y + 1) * nx];
+            let y_lo = y.saturating_sub(1);
+            let y_hi = (y + 1).min(ny - 1);
+            for (x, &v) in row.iter().enumerate() {
+                if v <= thr {
+                    continue;
+                }
+                let x_lo = x.saturating_sub(1);
+                let x_hi = (x + 1).min(nx - 1);
+                let mut is_max = true;
+                'n: for p in &cube[s_lo..=s_hi] {
+                    for yy in y_lo..=y_hi {
+                        let r = &p[yy * nx + x_lo..=yy * nx + x_hi];
+                        if r.iter().any(|&w| w > v) {
+                            is_max = false;
+                            break 'n;
+                        }
+                    }
+                }
+                if is_max {
+                    out.push((y, x, s, v));
+                }
+            }
+        }
+    }
+    out
+}
+
+/// skimage's `_prune_blobs` on (row, col, σ) float32 triples: a dropped
+/// blob gets σ = 0.
+fn prune(blobs: &mut [(f32, f32, f32)], overlap: f32) {
+    let n = blobs.len();
+    if n < 2 {
+        return;
+    }
+    let smax = blobs.iter().fold(0.0f32, |m, b| m.max(b.2));
+    // distance = 2·σmax·√2 (float32), used as a float64 query radius.
+    let dist = ((2.0 * smax) * std::f32::consts::SQRT_2) as f64;
+    let mut idx: Vec<usize> = (0..n).collect();
+    idx.sort_by(|&a, &b| blobs[a].0.total_cmp(&blobs[b].0));
+    let mut pairs = Vec::new();
+    for (p, &i) in idx.iter().enumerate() {
+        for &j in &idx[p + 1..] {
+            let dy = blobs[j].0 as f64 - blobs[i].0 as f64;
+            if dy > dist {
+                break;
+            }
+            let dx = blobs[j].1 as f64 - blobs[i].1 as f64;
+            if (dy * dy + dx * dx).sqrt() <= dist {
+                pairs.push((i.min(j), i.max(j)));
+            }
+        }
+    }
+    pairs.sort_unstable();
+    for (i, j) in pairs {
+        let (b1, b2) = (blobs[i], blobs[j]);
+        if blob_overlap(b1, b2) > overlap {
+            if b1.2 > b2.2 {
+                blobs[j].2 = 0.0;
+            } else {
+                blobs[i].2 = 0.0;
+            }
+        }
+    }
+}
+
+/// A radius in skimage's overlap code: the larger one is the Python int 1,
+/// the other a numpy float32; the distinction changes roundings.
+#[derive(Clone, Copy)]
+enum R {
+    One,
+    F(f32),
+}
+
+impl R {
+    fn f32(self) -> f32 {
+        match self {
+            R::One => 1.0,
+            R::F(v) => v,
+        }
+    }
+}
+
+/// skimage's `_blob_overlap` for 2-D blobs, in its arithmetic.
+fn blob_overlap(b1: (f32, f32, f32), b2: (f32, f32, f32)) -> f32 {
+    let (s1, s2) = (b1.2, b2.2);
+    if s1 == 0.0 && s2 == 0.0 {
+        return 0.0;
+    }
+    let (max_sigma, r1, r2) = if s1 > s2 {
+        (s1, R::One, R::F(s2 / s1))
+    } else {
+        (s2, R::F(s1 / s2), R::One)
+    };
+    let scale = max_sigma * std::f32::consts::SQRT_2;
+    let (p1y, p1x) = (b1.0 / scale, b1.1 / scale);
+    let (p2y, p2x) = (b2.0 / scale, b2.1 / scale);
+    let (dy, dx) = (p2y - p1y, p2x - p1x);
+    let d = (0.0f32 + dy * dy + dx * dx).sqrt();
+    let (f1, f2) = (r1.f32(), r2.f32());
+    if d > f1 + f2 {
+        return 0.0;
+    }
+    if d <= (f1 - f2).abs() {
+        return 1.0;
+    }
+    disk_overlap(d, r1, r2)
+}
+
+/// skimage's `_compute_disk_overlap`, mixing float32 (numpy scalars) and
+/// float64 (Python floats) as it does.
+fn disk_overlap(d: f32, r1: R, r2: R) -> f32 {
+    let (f1, f2) = (r1.f32(), r2.f32());
+    let ratio1 = ((d * d + f1 * f1 - f2 * f2) / (2.0 * d * f1)).clamp(-1.0, 1.0);
+    let acos1 = (ratio1 as f64).acos();
+    let ratio2 = ((d * d + f2 * f2 - f1 * f1) / (2.0 * d * f2)).clamp(-1.0, 1.0);
+    let acos2 = (ratio2 as f64).acos();
+    let a = -d + f2 + f1;
+    let b = d - f2 + f1;
+    let c = d + f2 - f1;
+    let e = d + f2 + f1;
+    // r**2 * acos: a Python float when r is the int 1, else float32.
+    let term = |r: R, acos: f64| -> (bool, f64) {
+        match r {
+            R::One => (false, acos),
+            R::F(v) => (true, ((v * v) * acos as f32) as f64),
+        }
+    };
+    let (t1_is32, t1) = term(r1, acos1);
+    let (t2_is32, t2) = term(r2, acos2);
+    // Python float + float32 → float32; float + float → float.
+    let (sum_is32, sum) = if t1_is32 || t2_is32 {
+        (true, (t1 as f32 + t2 as f32) as f64)
+    } else {
+        (false, t1 + t2)
+    };
+    let root = 0.5 * ((((a * b) * c) * e).abs() as f64).sqrt();
+    let area_is32 = sum_is32;
+    let area = if area_is32 {
+        (sum as f32 - root as f32) as f64
+    } else {
+        sum - root
+    };
+    // min(r1, r2): Python returns the first unless the second is smaller.
+    let rmin = if f2 < f1 { r2 } else { r1 };
+    let (den_is32, den) = match rmin {
+        R::One => (false, std::f64::consts::PI),
+        R::F(v) => (true, (std::f64::consts::PI as f32 * (v * v)) as f64),
+    };
+    if area_is32 || den_is32 {
+        area as f32 / den as f32
+    } else {
+        (area / den) as f32
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn linspace_matches_numpy_float32() {
+        let p = LogParams::default();
+        let s = p.sigmas();
+        assert_eq!(s.len(), 10);
+        assert_eq!(s[0], 1.0);
+        assert_eq!(s[9], 6.0);
+        assert_eq!(s[1], 1.555_555_6_f32);
+    }
+
+    #[test]
+    fn reflect_border() {
+        let n = 4;
+        let got: Vec<usize> = (-5..9).map(|i| reflect(i, n)).collect();
+        assert_eq!(got, vec![3, 3, 2, 1, 0, 0, 1, 2, 3, 3, 2, 1, 0, 0]);
+        assert_eq!(reflect(-3, 1), 0);
+    }
+
+    #[test]
+    fn kernels_sum_and_shape() {
+        let k = Kernels::new(2.0);
+        assert_eq!(k.r, 8);
+        let s: f64 = k.g0[0] + 2.0 * k.g0[1..].iter().sum::<f64>();
+        assert!((s - 1.0).abs() < 1e-15);
+        // Second derivative of a normalised Gaussian integrates to 0 and its
+        // second moment to 2 (∫x²g'' = 2∫g).
+        let m0: f64 = k.g2[0] + 2.0 * k.g2[1..].iter().sum::<f64>();
+        let m2: f64 = 2.0 * (1..=k.r).map(|j| (j * j) as f64 * k.g2[j]).sum::<f64>();
+        assert!(m0.abs() < 1e-3, "{m0}");
+        assert!((m2 - 2.0).abs() < 1e-2, "{m2}");
+    }
+
+    #[test]
+    fn overlap_of_identical_and_distant_blobs() {
+        assert_eq!(blob_overlap((10.0, 10.0, 2.0), (10.0, 10.0, 2.0)), 1.0);
+        assert_eq!(blob_overlap((10.0, 10.0, 2.0), (30.0, 10.0, 2.0)), 0.0);
+        // Two unit discs at distance 1: overlap (2π/3 − √3/2)/π = 0.391.
+        let o = blob_overlap((0.0, 0.0, 1.0), (std::f32::consts::SQRT_2, 0.0, 1.0));
+        assert!((o - 0.391_002_4).abs() < 1e-5, "{o}");
+    }
+}
