@@ -9,4 +9,5 @@ pub mod coupling;
 pub mod detect;
 pub mod frame;
 pub mod matched;
+pub mod identify;
 pub mod sim;
