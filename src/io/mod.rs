@@ -1,3 +1,6 @@
 //! The I/O boundary: FITS frames in and out, ds9 regions, telemetry.
 //! 1-based FITS and ds9 coordinates are converted to the core's 0-based
 //! ones here.
+
+pub mod fits;
+pub mod regions;

@@ -1,0 +1,567 @@
+//! Reading FITS files into frames: scanning the HDUs into frame slots
+//! (2-D images, cube planes, field extensions), then reading one frame at a
+//! time with its metadata, so an archive can be stepped without loading it
+//! whole and one bad frame does not hide the others.
+
+use super::keys::{self, HeaderKey, KeyValue};
+use super::raw::{self, Card, Handle, RawError};
+use super::{FitsError, MIN_FRAME_SIZE};
+use crate::core::frame::{Frame, FrameMeta, Point, StarField};
+use ndarray::Array2;
+use num_complex::Complex32;
+use std::io::Read;
+use std::path::Path;
+
+/// Where frame `k` of a file lives.
+#[derive(Clone, Debug)]
+struct Slot {
+    hdu: usize,
+    /// Plane of a cube, `None` for a 2-D image.
+    plane: Option<usize>,
+    nx: usize,
+    ny: usize,
+    /// HDUs holding this frame's star fields.
+    fields: Vec<usize>,
+}
+
+/// An open FITS file and the frames found in it.
+pub struct FitsReader {
+    handle: Handle,
+    file: String,
+    hdus: usize,
+    slots: Vec<Slot>,
+}
+
+impl std::fmt::Debug for FitsReader {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("FitsReader")
+            .field("file", &self.file)
+            .field("hdus", &self.hdus)
+            .field("frames", &self.slots.len())
+            .finish()
+    }
+}
+
+/// Reads every frame of a FITS file (see the module documentation for the
+/// layouts understood).
+pub fn read_frames(path: impl AsRef<Path>) -> Result<Vec<Frame>, FitsError> {
+    let mut reader = FitsReader::open(path)?;
+    (0..reader.len()).map(|k| reader.read_frame(k)).collect()
+}
+
+/// The scene keys of a file's first frame: its header keys other than the
+/// structural ones and those of the frame layout (for files written by
+/// [`super::write_frame`], exactly its `extra_keys`).
+pub fn read_frame_keys(path: impl AsRef<Path>) -> Result<Vec<HeaderKey>, FitsError> {
+    FitsReader::open(path)?.frame_keys(0)
+}
+
+impl FitsReader {
+    /// Opens a file and finds its frames. Fails on anything that is not a
+    /// readable FITS file with at least one frame-sized 2-D image or cube.
+    pub fn open(path: impl AsRef<Path>) -> Result<Self, FitsError> {
+        let path = path.as_ref();
+        let file = path.display().to_string();
+        precheck(path, &file)?;
+        let cpath = path.to_str().ok_or_else(|| FitsError::Unreadable {
+            file: file.clone(),
+            reason: "the path is not valid UTF-8, which cfitsio needs".into(),
+        })?;
+        let mut handle = Handle::open_readonly(cpath).map_err(|e| open_error(&file, e))?;
+        let hdus = handle
+            .num_hdus()
+            .map_err(|e| data_error(&file, &file, "counting the HDUs", e))?;
+        let mut reader = Self {
+            handle,
+            file,
+            hdus,
+            slots: Vec::new(),
+        };
+        reader.scan()?;
+        if reader.slots.is_empty() {
+            return Err(FitsError::NoImage {
+                file: reader.file,
+                hdus,
+            });
+        }
+        Ok(reader)
+    }
+
+    /// The file, as named in messages and in `meta.source`.
+    pub fn file(&self) -> &str {
+        &self.file
+    }
+
+    /// Number of frames in the file.
+    pub fn len(&self) -> usize {
+        self.slots.len()
+    }
+
+    /// Whether the file holds no frame (never true for an opened reader).
+    pub fn is_empty(&self) -> bool {
+        self.slots.is_empty()
+    }
+
+    fn scan(&mut self) -> Result<(), FitsError> {
+        let mut last_frame_hdu: Option<(usize, bool)> = None; // (hdu, is a cube)
+        for hdu in 0..self.hdus {
+            let loc = hdu_loc(&self.file, hdu);
+            let kind = self
+                .handle
+                .move_to(hdu)
+                .map_err(|e| data_error(&self.file, &loc, "reading the header", e))?;
+            if kind != raw::IMAGE_HDU {
+                continue; // tables: not frames
+            }
+            let (_bitpix, dims) = self
+                .handle
+                .image_param()
+                .map_err(|e| data_error(&self.file, &loc, "reading the image size", e))?;
+            if dims.is_empty() || dims.contains(&0) {
+                continue; // header only (e.g. the empty primary of a MEF)
+            }
+            let cards = self
+                .handle
+                .cards()
+                .map_err(|e| data_error(&self.file, &loc, "reading the header", e))?;
+            if is_field(&cards) {
+                let name = extname(&cards).unwrap_or_default();
+                let bad = |reason: &str| FitsError::BadField {
+                    file: self.file.clone(),
+                    hdu,
+                    name: name.clone(),
+                    reason: reason.to_string(),
+                };
+                match last_frame_hdu {
+                    None => return Err(bad("no frame image comes before it")),
+                    Some((_, true)) => return Err(bad("it follows a cube, not a single frame")),
+                    Some(_) => {}
+                }
+                if let Some(slot) = self.slots.last_mut() {
+                    slot.fields.push(hdu);
+                }
+                continue;
+            }
+            let shape = |d: &[i64]| {
+                d.iter()
+                    .map(|v| v.to_string())
+                    .collect::<Vec<_>>()
+                    .join("×")
+            };
+            if !(2..=3).contains(&dims.len()) {
+                return Err(FitsError::BadDimensions {
+                    file: self.file.clone(),
+                    hdu,
+                    naxis: dims.len(),
+                    shape: format!("NAXIS1..{} = {}", dims.len(), shape(&dims)),
+                });
+            }
+            let (nx, ny) = (dims[0] as usize, dims[1] as usize);
+            if nx < MIN_FRAME_SIZE || ny < MIN_FRAME_SIZE {
+                return Err(FitsError::TooSmall {
+                    file: self.file.clone(),
+                    hdu,
+                    nx,
+                    ny,
+                    min: MIN_FRAME_SIZE,
+                });
+            }
+            let planes = dims.get(2).map(|&n| n as usize);
+            last_frame_hdu = Some((hdu, planes.is_some()));
+            match planes {
+                None => self.slots.push(Slot {
+                    hdu,
+                    plane: None,
+                    nx,
+                    ny,
+                    fields: Vec::new(),
+                }),
+                Some(n) => self.slots.extend((0..n).map(|p| Slot {
+                    hdu,
+                    plane: Some(p),
+                    nx,
+                    ny,
+                    fields: Vec::new(),
+                })),
+            }
+        }
+        Ok(())
+    }
+
+    fn slot(&self, k: usize) -> Result<Slot, FitsError> {
+        self.slots
+            .get(k)
+            .cloned()
+            .ok_or_else(|| FitsError::NoSuchFrame {
+                file: self.file.clone(),
+                index: k,
+                len: self.slots.len(),
+            })
+    }
+
+    /// The scene keys of frame `k`'s header (see [`read_frame_keys`]).
+    pub fn frame_keys(&mut self, k: usize) -> Result<Vec<HeaderKey>, FitsError> {
+        let slot = self.slot(k)?;
+        let cards = self.cards_of(slot.hdu)?;
+        Ok(keys::extra_keys(&cards))
+    }
+
+    fn cards_of(&mut self, hdu: usize) -> Result<Vec<Card>, FitsError> {
+        let loc = hdu_loc(&self.file, hdu);
+        self.handle
+            .move_to(hdu)
+            .and_then(|_| self.handle.cards())
+            .map_err(|e| data_error(&self.file, &loc, "reading the header", e))
+    }
+
+    /// Reads frame `k` (0-based, in file order) with its metadata and, for
+    /// files written by smfcouple, its star fields.
+    pub fn read_frame(&mut self, k: usize) -> Result<Frame, FitsError> {
+        let slot = self.slot(k)?;
+        let cards = self.cards_of(slot.hdu)?;
+        let location = match (slot.plane, slot.hdu) {
+            (None, hdu) => hdu_loc(&self.file, hdu),
+            (Some(p), 0) => format!("{} plane {p}", self.file),
+            (Some(p), hdu) => format!("{} plane {p}", hdu_loc(&self.file, hdu)),
+        };
+        let n = slot.nx * slot.ny;
+        let first = 1 + (slot.plane.unwrap_or(0) * n) as u64;
+        let pixels = self
+            .handle
+            .read_f32(first, n)
+            .map_err(|e| data_error(&self.file, &location, "reading the pixels", e))?;
+        check_finite(&pixels, slot.nx, &location)?;
+        let image =
+            Array2::from_shape_vec((slot.ny, slot.nx), pixels).map_err(|e| FitsError::Library {
+                location: location.clone(),
+                action: "shaping the image".into(),
+                reason: e.to_string(),
+            })?;
+        let ctx = KeyCtx {
+            file: &self.file,
+            hdu: slot.hdu,
+            cards: &cards,
+        };
+        let mut meta = frame_meta(&ctx, slot.plane, k)?;
+        meta.source = Some(location);
+        let mut fields = Vec::with_capacity(slot.fields.len());
+        for &hdu in &slot.fields {
+            fields.push(self.read_field(hdu)?);
+        }
+        Ok(Frame {
+            meta,
+            image,
+            fields,
+        })
+    }
+
+    fn read_field(&mut self, hdu: usize) -> Result<StarField, FitsError> {
+        let loc = hdu_loc(&self.file, hdu);
+        let cards = self.cards_of(hdu)?;
+        let name = extname(&cards).unwrap_or_else(|| format!("field {hdu}"));
+        let bad = |reason: String| FitsError::BadField {
+            file: self.file.clone(),
+            hdu,
+            name: name.clone(),
+            reason,
+        };
+        let (_, dims) = self
+            .handle
+            .image_param()
+            .map_err(|e| data_error(&self.file, &loc, "reading the image size", e))?;
+        if dims.len() != 3 || dims[2] != 2 {
+            return Err(bad(format!(
+                "expected a 2 × ny × nx cube (real, imaginary), found NAXIS = {} ({:?})",
+                dims.len(),
+                dims
+            )));
+        }
+        let (nx, ny) = (dims[0] as usize, dims[1] as usize);
+        let ctx = KeyCtx {
+            file: &self.file,
+            hdu,
+            cards: &cards,
+        };
+        let need = |key: &str| bad(format!("key {key} is missing"));
+        let flux = ctx.f64("FLUX")?.ok_or_else(|| need("FLUX"))?;
+        let sx = ctx.f64("STARX")?.ok_or_else(|| need("STARX"))?;
+        let sy = ctx.f64("STARY")?.ok_or_else(|| need("STARY"))?;
+        let ox = ctx.one_based("ORIGX")?.ok_or_else(|| need("ORIGX"))?;
+        let oy = ctx.one_based("ORIGY")?.ok_or_else(|| need("ORIGY"))?;
+        let n = nx * ny;
+        let data = self
+            .handle
+            .read_f32(1, 2 * n)
+            .map_err(|e| data_error(&self.file, &loc, "reading the field", e))?;
+        check_finite(&data[..n], nx, &format!("{loc} (real part)"))?;
+        check_finite(&data[n..], nx, &format!("{loc} (imaginary part)"))?;
+        let field = Array2::from_shape_fn((ny, nx), |(y, x)| {
+            Complex32::new(data[y * nx + x], data[n + y * nx + x])
+        });
+        Ok(StarField {
+            name,
+            flux,
+            // FITS 1-based → 0-based at this boundary.
+            position: Point::new(sx - 1.0, sy - 1.0),
+            origin: (ox, oy),
+            field,
+        })
+    }
+}
+
+/// "file[HDU n]"
+fn hdu_loc(file: &str, hdu: usize) -> String {
+    format!("{file}[HDU {hdu}]")
+}
+
+/// Checks what cfitsio reports badly (a missing file, a text file, a
+/// header cut short) before handing the path over.
+fn precheck(path: &Path, file: &str) -> Result<(), FitsError> {
+    let meta = std::fs::metadata(path).map_err(|e| match e.kind() {
+        std::io::ErrorKind::NotFound => FitsError::Missing { file: file.into() },
+        _ => FitsError::Unreadable {
+            file: file.into(),
+            reason: e.to_string(),
+        },
+    })?;
+    if meta.is_dir() {
+        return Err(FitsError::NotFits {
+            file: file.into(),
+            reason: "it is a directory".into(),
+        });
+    }
+    let mut head = Vec::with_capacity(80);
+    std::fs::File::open(path)
+        .and_then(|f| f.take(80).read_to_end(&mut head))
+        .map_err(|e| FitsError::Unreadable {
+            file: file.into(),
+            reason: e.to_string(),
+        })?;
+    if head.is_empty() {
+        return Err(FitsError::NotFits {
+            file: file.into(),
+            reason: "the file is empty".into(),
+        });
+    }
+    // gzip and Unix compress: cfitsio unpacks them itself.
+    if head.starts_with(&[0x1f, 0x8b]) || head.starts_with(&[0x1f, 0x9d]) {
+        return Ok(());
+    }
+    if !head.starts_with(b"SIMPLE  =") {
+        let shown: String = head
+            .iter()
+            .take(16)
+            .map(|&b| {
+                if b.is_ascii_graphic() || b == b' ' {
+                    b as char
+                } else {
+                    '.'
+                }
+            })
+            .collect();
+        return Err(FitsError::NotFits {
+            file: file.into(),
+            reason: format!("it starts with {shown:?}, not the FITS card \"SIMPLE  =\""),
+        });
+    }
+    if meta.len() < 2880 {
+        return Err(FitsError::Truncated {
+            file: file.into(),
+            reason: format!("{} bytes, less than one 2880-byte header block", meta.len()),
+        });
+    }
+    Ok(())
+}
+
+/// cfitsio's failure to open a file that passed the precheck.
+fn open_error(file: &str, e: RawError) -> FitsError {
+    match e.status {
+        raw::END_OF_FILE | raw::READ_ERROR | raw::NO_END => FitsError::Truncated {
+            file: file.into(),
+            reason: format!("the primary header is incomplete: {}", e.text),
+        },
+        200..=263 => FitsError::NotFits {
+            file: file.into(),
+            reason: format!("bad primary header: {}", e.text),
+        },
+        _ => FitsError::Library {
+            location: file.into(),
+            action: "opening the file".into(),
+            reason: e.to_string(),
+        },
+    }
+}
+
+/// cfitsio's failure past the primary header: running out of bytes is a
+/// truncated file, anything else is reported as cfitsio words it.
+fn data_error(file: &str, location: &str, action: &str, e: RawError) -> FitsError {
+    match e.status {
+        raw::END_OF_FILE | raw::READ_ERROR | raw::NO_END | raw::UNKNOWN_REC => {
+            FitsError::Truncated {
+                file: file.into(),
+                reason: format!("{location}: the file ends while {action}: {}", e.text),
+            }
+        }
+        _ => FitsError::Library {
+            location: location.into(),
+            action: action.into(),
+            reason: e.to_string(),
+        },
+    }
+}
+
+/// Fails on NaN/Inf pixels, naming how many and the first (0-based x, y).
+fn check_finite(pixels: &[f32], nx: usize, location: &str) -> Result<(), FitsError> {
+    let mut bad = pixels.iter().enumerate().filter(|(_, v)| !v.is_finite());
+    if let Some((first, _)) = bad.next() {
+        return Err(FitsError::NonFinite {
+            location: location.into(),
+            count: 1 + bad.count(),
+            x: first % nx.max(1),
+            y: first / nx.max(1),
+        });
+    }
+    Ok(())
+}
+
+fn is_field(cards: &[Card]) -> bool {
+    keys::find(cards, "SMFFIELD").is_some_and(|c| c.value == "T")
+}
+
+fn extname(cards: &[Card]) -> Option<String> {
+    match keys::find(cards, "EXTNAME").and_then(|c| keys::parse_value(&c.value)) {
+        Some(KeyValue::Str(s)) => Some(s),
+        _ => None,
+    }
+}
+
+/// Typed look-ups of one header's keys, with errors naming file and HDU.
+struct KeyCtx<'a> {
+    file: &'a str,
+    hdu: usize,
+    cards: &'a [Card],
+}
+
+impl KeyCtx<'_> {
+    fn bad(&self, card: &Card, expected: &str) -> FitsError {
+        FitsError::BadKey {
+            file: self.file.into(),
+            hdu: self.hdu,
+            key: card.name.clone(),
+            found: match keys::parse_value(&card.value) {
+                None if card.value.is_empty() => "(no value)".into(),
+                Some(KeyValue::Str(s)) => format!("'{s}'"),
+                _ => card.value.clone(),
+            },
+            expected: expected.into(),
+        }
+    }
+
+    fn f64(&self, key: &str) -> Result<Option<f64>, FitsError> {
+        let Some(card) = keys::find(self.cards, key) else {
+            return Ok(None);
+        };
+        match keys::parse_value(&card.value) {
+            Some(KeyValue::F64(v)) => Ok(Some(v)),
+            Some(KeyValue::I64(v)) => Ok(Some(v as f64)),
+            _ => Err(self.bad(card, "a number")),
+        }
+    }
+
+    fn u64(&self, key: &str) -> Result<Option<u64>, FitsError> {
+        let Some(card) = keys::find(self.cards, key) else {
+            return Ok(None);
+        };
+        let text = card.value.trim().trim_start_matches('+');
+        if let Ok(v) = text.parse::<u64>() {
+            return Ok(Some(v));
+        }
+        // Some writers put integers as reals (3.0): accept exact ones.
+        match keys::parse_real(text) {
+            Some(v) if v >= 0.0 && v.fract() == 0.0 && v < 9.007_199_254_740_992e15 => {
+                Ok(Some(v as u64))
+            }
+            _ => Err(self.bad(card, "a non-negative integer")),
+        }
+    }
+
+    /// A 1-based pixel index (≥ 1), returned 0-based.
+    fn one_based(&self, key: &str) -> Result<Option<usize>, FitsError> {
+        let Some(card) = keys::find(self.cards, key) else {
+            return Ok(None);
+        };
+        match self.u64(key)? {
+            Some(v) if v >= 1 => Ok(Some((v - 1) as usize)),
+            _ => Err(self.bad(card, "a 1-based pixel index (an integer ≥ 1)")),
+        }
+    }
+
+    fn bool(&self, key: &str) -> Result<Option<bool>, FitsError> {
+        let Some(card) = keys::find(self.cards, key) else {
+            return Ok(None);
+        };
+        match keys::parse_value(&card.value) {
+            Some(KeyValue::Bool(v)) => Ok(Some(v)),
+            _ => Err(self.bad(card, "a logical value, T or F")),
+        }
+    }
+
+    fn string(&self, key: &str) -> Result<Option<String>, FitsError> {
+        let Some(card) = keys::find(self.cards, key) else {
+            return Ok(None);
+        };
+        match keys::parse_value(&card.value) {
+            Some(KeyValue::Str(v)) => Ok(Some(v)),
+            _ => Err(self.bad(card, "a quoted string")),
+        }
+    }
+}
+
+/// The frame's metadata from its header; `plane` for cube planes,
+/// `ordinal` the frame's position in the file.
+fn frame_meta(ctx: &KeyCtx, plane: Option<usize>, ordinal: usize) -> Result<FrameMeta, FitsError> {
+    let exptime = match ctx.f64("EXPTIME")? {
+        Some(v) => Some(v),
+        None => ctx.f64("EXPOSURE")?,
+    };
+    let exptime = exptime.unwrap_or(0.0);
+    let p = plane.unwrap_or(0);
+    let index = match ctx.u64("FRAMENUM")? {
+        Some(n) => n + p as u64,
+        None => ordinal as u64,
+    };
+    // Without SEQTIME, frames are taken as back to back exposures.
+    let t = match ctx.f64("SEQTIME")? {
+        Some(t0) => t0 + p as f64 * exptime,
+        None => ordinal as f64 * exptime,
+    };
+    let fiber = match (ctx.f64("FIBERX")?, ctx.f64("FIBERY")?) {
+        // FITS 1-based → 0-based at this boundary.
+        (Some(x), Some(y)) => Some(Point::new(x - 1.0, y - 1.0)),
+        (None, None) => None,
+        (Some(_), None) | (None, Some(_)) => {
+            let (have, missing) = if keys::find(ctx.cards, "FIBERX").is_some() {
+                ("FIBERX", "FIBERY")
+            } else {
+                ("FIBERY", "FIBERX")
+            };
+            return Err(FitsError::BadKey {
+                file: ctx.file.into(),
+                hdu: ctx.hdu,
+                key: missing.into(),
+                found: "(missing)".into(),
+                expected: format!("a number, since {have} is present"),
+            });
+        }
+    };
+    Ok(FrameMeta {
+        index,
+        t,
+        exptime,
+        date_obs: ctx.string("DATE-OBS")?,
+        refs_on: ctx.bool("REFSON")?,
+        fiber,
+        seed: ctx.u64("SEED")?,
+        source: None,
+    })
+}
