@@ -532,3 +532,13 @@ fn header_only_file_has_no_image() {
     assert!(matches!(e, FitsError::NoImage { hdus: 1, .. }), "{msg}");
     assert!(msg.contains("no image data"), "{msg}");
 }
+
+#[test]
+fn malformed_star_field() {
+    let (e, msg) = err_of(&fixture("bad_field.fits"));
+    assert!(matches!(e, FitsError::BadField { hdu: 1, .. }), "{msg}");
+    assert!(
+        msg.contains("bad_field.fits[HDU 1]: star field \"STAR\": expected a 2 × ny × nx cube"),
+        "{msg}"
+    );
+}
