@@ -4,10 +4,13 @@
 //! function is driven by frames and commands and returns values or effects,
 //! so the same code runs in the TUI, headless and in tests.
 
+pub mod acquire;
+pub mod closed_loop;
 pub mod control;
 pub mod coupling;
 pub mod detect;
 pub mod frame;
-pub mod matched;
 pub mod identify;
+pub mod matched;
 pub mod sim;
+pub mod telemetry;

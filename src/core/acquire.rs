@@ -1,0 +1,943 @@
+//! The acquisition sequence as a pure state machine (paper §2.1–2.5, SPEC §3).
+//!
+//! Frames and operator commands go in; effects (stage velocity, stage stop,
+//! reference fibers on/off, messages) come out. There is no clock in here:
+//! time is the frames' own `meta.t`, so the same inputs give the same
+//! effects in the TUI, in a headless run and in tests.
+//!
+//! Phases: detecting → target selected → references on → identified →
+//! aligning → holding, with `safe` (stage stopped, waiting for the target,
+//! the references or the stage link to come back) and `failed`.
+
+use crate::core::control::{PiController, PiParams, RefTracker, SpotRecord, TrackParams};
+use crate::core::detect::{
+    self, Blob, DetectError, HotPixelParams, HotPixels, LogParams, RoiParams, remeasure,
+};
+use crate::core::frame::{Frame, Image, Point};
+use crate::core::identify::{self, Identification, IdentifyParams};
+use crate::core::matched;
+use serde::{Deserialize, Serialize};
+
+/// Where the loop puts the fiber relative to the star.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum TargetPoint {
+    /// The exponentially filtered intensity centroid (the paper's choice).
+    #[default]
+    Centroid,
+    /// The peak of the frame correlated with the mode's intensity, refined to
+    /// sub-pixel: nearer the coupling optimum for an aberrated PSF.
+    Matched,
+}
+
+/// How a headless run (or a test) picks the target without an operator.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum AutoSelect {
+    Brightest,
+    Index(usize),
+    Nearest(Point),
+}
+
+impl std::str::FromStr for AutoSelect {
+    type Err = String;
+    /// `brightest`, `index:K` or `nearest:X,Y` (0-based pixels).
+    fn from_str(s: &str) -> Result<Self, String> {
+        let bad = || format!("bad selection '{s}': expected brightest, index:K or nearest:X,Y");
+        if s == "brightest" {
+            return Ok(Self::Brightest);
+        }
+        if let Some(k) = s.strip_prefix("index:") {
+            return k.parse().map(Self::Index).map_err(|_| bad());
+        }
+        if let Some(xy) = s.strip_prefix("nearest:") {
+            let (x, y) = xy.split_once(',').ok_or_else(bad)?;
+            let x: f64 = x.trim().parse().map_err(|_| bad())?;
+            let y: f64 = y.trim().parse().map_err(|_| bad())?;
+            return Ok(Self::Nearest(Point::new(x, y)));
+        }
+        Err(bad())
+    }
+}
+
+/// Everything the sequence can be tuned with.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct AcquireConfig {
+    /// Blob detection on the camera frames.
+    pub detect: LogParams,
+    /// Hot-pixel correction before detection.
+    pub hot_pixels: HotPixelParams,
+    /// Multiplicative step of the minimum-intensity threshold per key press.
+    pub threshold_step: f64,
+    /// Step of the minimum and maximum σ per key press, pixels.
+    pub sigma_step: f64,
+    /// Weight of the newest centroid in the exponential filter (0..1].
+    pub centroid_alpha: f64,
+    /// Largest frame-to-frame jump of the target, pixels.
+    pub target_window: f64,
+    /// Frames averaged before and after switching the references on.
+    pub ref_frames: usize,
+    /// Frames skipped after the switch when frames do not say whether the
+    /// references are lit.
+    pub ref_settle_frames: usize,
+    /// How many times identification is retried before the run fails.
+    pub identify_retries: usize,
+    /// Identification (difference-image detection, triplet cost, and the
+    /// calibrated offset from the triangle centre to the science fiber).
+    pub identify: IdentifyParams,
+    /// Start aligning as soon as the references are identified.
+    pub auto_align: bool,
+    pub pi: PiParams,
+    pub track: TrackParams,
+    /// Half-size of the window in which tracked objects are re-measured.
+    pub track_window: usize,
+    /// Frames in a row carried by prediction alone before the references
+    /// count as lost.
+    pub max_predicted_frames: usize,
+    /// Separation under which the fiber counts as on the star, pixels.
+    pub lock_radius: f64,
+    /// Frames in a row under `lock_radius` to declare holding.
+    pub lock_frames: usize,
+    /// Frames without the target (stage stopped) before the run fails.
+    pub lost_frames: usize,
+    pub target_point: TargetPoint,
+    /// Mode-field diameter, pixels (for the matched target point and MFD
+    /// units).
+    pub mfd: f64,
+    /// Frame period used when frames carry no usable time, seconds.
+    pub frame_period: f64,
+}
+
+impl Default for AcquireConfig {
+    fn default() -> Self {
+        Self {
+            detect: LogParams::default(),
+            hot_pixels: HotPixelParams::default(),
+            threshold_step: 1.25,
+            sigma_step: 0.25,
+            centroid_alpha: 0.3,
+            target_window: 8.0,
+            ref_frames: 4,
+            ref_settle_frames: 1,
+            identify_retries: 2,
+            identify: IdentifyParams::default(),
+            auto_align: true,
+            pi: PiParams::default(),
+            track: TrackParams::default(),
+            track_window: 7,
+            max_predicted_frames: 20,
+            lock_radius: 1.0,
+            lock_frames: 5,
+            lost_frames: 40,
+            target_point: TargetPoint::Centroid,
+            mfd: 9.0,
+            frame_period: 0.05,
+        }
+    }
+}
+
+/// What the operator (or a script) can ask for.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Command {
+    RaiseThreshold,
+    LowerThreshold,
+    RaiseMinSigma,
+    LowerMinSigma,
+    RaiseMaxSigma,
+    LowerMaxSigma,
+    /// Select candidate k of the current list (brightest first).
+    Select(usize),
+    /// Select by rule on the current candidates.
+    SelectAuto(AutoSelect),
+    /// Accept the target: ends the interactive part, references go on.
+    Confirm,
+    /// Back to detecting, references off, stage stopped.
+    Abort,
+    /// Switch the reference fibers (only outside the automatic sequence).
+    RefsOn,
+    RefsOff,
+    /// Start or stop the alignment loop after identification.
+    StartAlign,
+    StopAlign,
+    /// The stage link dropped or came back (from the shell).
+    StageLinkDown(String),
+    StageLinkUp,
+}
+
+/// Severity of a message.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Level {
+    Info,
+    Warn,
+    Error,
+}
+
+/// What the core asks the shell to do.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Effect {
+    /// Command the stage to this velocity, pixels per second.
+    SetVelocity(Point),
+    /// Stop the stage now (safe state).
+    StopStage,
+    /// Switch the reference fibers.
+    SetRefs(bool),
+    /// Tell the operator.
+    Message(Level, String),
+}
+
+/// The sequence's phase, as shown to the operator.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case", tag = "phase", content = "reason")]
+pub enum Phase {
+    Detecting,
+    TargetSelected,
+    ReferencesOn,
+    Identified,
+    Aligning,
+    Holding,
+    /// Stage stopped, waiting for what was lost to come back.
+    Safe(String),
+    Failed(String),
+}
+
+impl Phase {
+    /// A short lower-case name (telemetry, status line).
+    pub fn name(&self) -> &'static str {
+        match self {
+            Phase::Detecting => "detecting",
+            Phase::TargetSelected => "target_selected",
+            Phase::ReferencesOn => "references_on",
+            Phase::Identified => "identified",
+            Phase::Aligning => "aligning",
+            Phase::Holding => "holding",
+            Phase::Safe(_) => "safe",
+            Phase::Failed(_) => "failed",
+        }
+    }
+}
+
+/// The target as followed frame to frame.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct TargetTrack {
+    /// This frame's raw centroid (None when not found this frame).
+    pub raw: Option<Point>,
+    /// The exponentially filtered centroid (the cyan +).
+    pub filtered: Point,
+    /// The point the loop steers to (filtered centroid or matched filter).
+    pub aim: Point,
+    pub brightness: f64,
+    pub radius: f64,
+    /// Consecutive frames without a measurement.
+    pub missed: usize,
+}
+
+/// What the interface shows and the telemetry records after each frame.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Snapshot {
+    pub frame: u64,
+    pub t: f64,
+    pub phase: Phase,
+    pub params: LogParams,
+    /// Candidates of the last full detection, brightest first.
+    pub candidates: Vec<Blob>,
+    pub selected: Option<usize>,
+    pub target: Option<TargetTrack>,
+    /// Tracked reference-spot positions once identified.
+    pub references: Option<[Point; 3]>,
+    /// Inferred science-fiber position once identified.
+    pub fiber: Option<Point>,
+    /// |aim − fiber|, pixels.
+    pub separation: Option<f64>,
+    /// Last commanded stage velocity.
+    pub velocity: Point,
+    /// Whether this frame's reference positions were measured or predicted.
+    pub tracked_by_measurement: Option<bool>,
+    /// Hot pixels corrected in this frame.
+    pub hot_pixels: usize,
+    pub refs_on: bool,
+    pub stage_link_up: bool,
+}
+
+/// Wrong configuration given to the sequence.
+#[derive(Debug, thiserror::Error, PartialEq)]
+pub enum AcquireError {
+    #[error("detection settings: {0}")]
+    Detect(#[from] DetectError),
+    #[error("acquisition setting '{field}' is {value}: {expected}")]
+    Setting {
+        field: &'static str,
+        value: String,
+        expected: &'static str,
+    },
+}
+
+/// The acquisition sequence.
+#[derive(Debug)]
+pub struct Acquisition {
+    cfg: AcquireConfig,
+    phase: Phase,
+    hot: HotPixels,
+    candidates: Vec<Blob>,
+    selected: Option<usize>,
+    pending_select: Option<AutoSelect>,
+    target: Option<TargetTrack>,
+    confirmed: bool,
+    /// Hot-pixel-corrected frames with the references off, newest last.
+    before: Vec<Image>,
+    after: Vec<Image>,
+    settle_left: usize,
+    retries_left: usize,
+    asterism: Option<Identification>,
+    tracker: Option<RefTracker>,
+    pi: PiController,
+    velocity: Point,
+    refs_on: bool,
+    link_up: bool,
+    in_lock: usize,
+    /// The phase to return to when a safe state clears.
+    resume: Option<Phase>,
+    last_t: Option<f64>,
+    snapshot: Snapshot,
+}
+
+impl Acquisition {
+    pub fn new(cfg: AcquireConfig) -> Result<Self, AcquireError> {
+        cfg.detect.validate()?;
+        let hot = HotPixels::new(cfg.hot_pixels.clone())?;
+        let check = |ok: bool, field, value: f64, expected| {
+            if ok {
+                Ok(())
+            } else {
+                Err(AcquireError::Setting {
+                    field,
+                    value: value.to_string(),
+                    expected,
+                })
+            }
+        };
+        check(
+            cfg.centroid_alpha > 0.0 && cfg.centroid_alpha <= 1.0,
+            "centroid_alpha",
+            cfg.centroid_alpha,
+            "a weight in (0, 1]",
+        )?;
+        check(
+            cfg.ref_frames >= 1,
+            "ref_frames",
+            cfg.ref_frames as f64,
+            "at least 1 frame",
+        )?;
+        check(
+            cfg.frame_period > 0.0,
+            "frame_period",
+            cfg.frame_period,
+            "a positive time in seconds",
+        )?;
+        check(
+            cfg.threshold_step > 1.0,
+            "threshold_step",
+            cfg.threshold_step,
+            "a factor above 1",
+        )?;
+        let snapshot = Snapshot {
+            frame: 0,
+            t: 0.0,
+            phase: Phase::Detecting,
+            params: cfg.detect.clone(),
+            candidates: Vec::new(),
+            selected: None,
+            target: None,
+            references: None,
+            fiber: None,
+            separation: None,
+            velocity: Point::default(),
+            tracked_by_measurement: None,
+            hot_pixels: 0,
+            refs_on: false,
+            stage_link_up: true,
+        };
+        Ok(Self {
+            pi: PiController::new(cfg.pi.clone()),
+            retries_left: cfg.identify_retries,
+            cfg,
+            phase: Phase::Detecting,
+            hot,
+            candidates: Vec::new(),
+            selected: None,
+            pending_select: None,
+            target: None,
+            confirmed: false,
+            before: Vec::new(),
+            after: Vec::new(),
+            settle_left: 0,
+            asterism: None,
+            tracker: None,
+            velocity: Point::default(),
+            refs_on: false,
+            link_up: true,
+            in_lock: 0,
+            resume: None,
+            last_t: None,
+            snapshot,
+        })
+    }
+
+    pub fn config(&self) -> &AcquireConfig {
+        &self.cfg
+    }
+
+    pub fn phase(&self) -> &Phase {
+        &self.phase
+    }
+
+    /// The state after the last frame (what the interface draws).
+    pub fn snapshot(&self) -> &Snapshot {
+        &self.snapshot
+    }
+
+    /// The identified asterism, once there is one.
+    pub fn asterism(&self) -> Option<&Identification> {
+        self.asterism.as_ref()
+    }
+
+    /// Apply an operator command.
+    pub fn command(&mut self, cmd: Command) -> Vec<Effect> {
+        let mut fx = Vec::new();
+        let p = &mut self.cfg.detect;
+        match cmd {
+            Command::RaiseThreshold => p.threshold *= self.cfg.threshold_step,
+            Command::LowerThreshold => p.threshold /= self.cfg.threshold_step,
+            Command::RaiseMinSigma => {
+                p.min_sigma = (p.min_sigma + self.cfg.sigma_step).min(p.max_sigma)
+            }
+            Command::LowerMinSigma => {
+                p.min_sigma = (p.min_sigma - self.cfg.sigma_step).max(self.cfg.sigma_step)
+            }
+            Command::RaiseMaxSigma => p.max_sigma += self.cfg.sigma_step,
+            Command::LowerMaxSigma => {
+                p.max_sigma = (p.max_sigma - self.cfg.sigma_step).max(p.min_sigma)
+            }
+            Command::Select(k) => self.select_index(k, &mut fx),
+            Command::SelectAuto(rule) => {
+                if let Some(k) = self.resolve(rule) {
+                    self.select_index(k, &mut fx);
+                } else {
+                    // No candidates yet: pick on the next frame.
+                    self.pending_select = Some(rule);
+                }
+            }
+            Command::Confirm => match (&self.phase, &self.target) {
+                (Phase::TargetSelected, Some(_)) => {
+                    self.confirmed = true;
+                    fx.push(info(
+                        "target confirmed: collecting frames before the references go on",
+                    ));
+                }
+                _ => fx.push(warn("nothing to confirm: select a candidate first")),
+            },
+            Command::Abort => {
+                fx.push(Effect::StopStage);
+                if self.refs_on {
+                    fx.push(Effect::SetRefs(false));
+                    self.refs_on = false;
+                }
+                self.reset_sequence();
+                fx.push(info("aborted: back to detecting"));
+            }
+            Command::RefsOn | Command::RefsOff => {
+                let on = matches!(cmd, Command::RefsOn);
+                if matches!(self.phase, Phase::Detecting | Phase::TargetSelected) {
+                    self.refs_on = on;
+                    self.before.clear();
+                    fx.push(Effect::SetRefs(on));
+                } else {
+                    fx.push(warn("the references are under the sequence's control now"));
+                }
+            }
+            Command::StartAlign => {
+                if self.phase == Phase::Identified {
+                    self.pi.reset();
+                    self.set_phase(Phase::Aligning, &mut fx);
+                } else {
+                    fx.push(warn("alignment needs identified references"));
+                }
+            }
+            Command::StopAlign => {
+                if matches!(self.phase, Phase::Aligning | Phase::Holding) {
+                    self.stop(&mut fx);
+                    self.set_phase(Phase::Identified, &mut fx);
+                }
+            }
+            Command::StageLinkDown(why) => {
+                self.link_up = false;
+                self.velocity = Point::default();
+                if self.is_closed_loop() || matches!(self.phase, Phase::Safe(_)) {
+                    if self.resume.is_none() {
+                        self.resume = Some(Phase::Aligning);
+                    }
+                    self.phase = Phase::Safe(format!("stage link down: {why}"));
+                    fx.push(Effect::Message(
+                        Level::Error,
+                        format!("stage link down ({why}): no motion commanded"),
+                    ));
+                }
+            }
+            Command::StageLinkUp => {
+                self.link_up = true;
+                if matches!(&self.phase, Phase::Safe(r) if r.starts_with("stage link")) {
+                    let back = self.resume.take().unwrap_or(Phase::Aligning);
+                    self.pi.reset();
+                    self.set_phase(back, &mut fx);
+                    fx.push(info("stage link restored: loop resumed"));
+                }
+            }
+        }
+        self.snapshot.params = self.cfg.detect.clone();
+        self.snapshot.phase = self.phase.clone();
+        self.snapshot.refs_on = self.refs_on;
+        self.snapshot.stage_link_up = self.link_up;
+        self.snapshot.selected = self.selected;
+        fx
+    }
+
+    /// Process one camera frame.
+    pub fn frame(&mut self, frame: &Frame) -> Vec<Effect> {
+        let mut fx = Vec::new();
+        let dt = match self.last_t {
+            Some(t0) if frame.meta.t > t0 => frame.meta.t - t0,
+            _ => self.cfg.frame_period,
+        };
+        self.last_t = Some(frame.meta.t);
+        let mut image = frame.image.clone();
+        let hot = match self.hot.correct(&mut image) {
+            Ok(h) => h,
+            Err(e) => {
+                // An unusable frame: say which, and move nothing on it.
+                let src = frame.meta.source.as_deref().unwrap_or("camera");
+                fx.push(Effect::Message(
+                    Level::Error,
+                    format!("frame {} ({src}) skipped: {e}", frame.meta.index),
+                ));
+                if self.is_closed_loop() && self.velocity != Point::default() {
+                    self.stop(&mut fx);
+                }
+                self.update_snapshot(frame, 0);
+                return fx;
+            }
+        };
+        let refs_lit = frame.meta.refs_on.unwrap_or(self.refs_on);
+
+        // Full detection while the operator chooses, and for the display.
+        let full = !self.is_closed_loop();
+        if full {
+            match detect::detect(&image, &self.cfg.detect, None) {
+                Ok(d) => {
+                    let mut blobs = d.blobs;
+                    blobs.sort_by(|a, b| b.brightness.total_cmp(&a.brightness));
+                    self.candidates = blobs;
+                }
+                Err(e) => fx.push(Effect::Message(Level::Error, e.to_string())),
+            }
+        }
+        if let Some(rule) = self.pending_select.take() {
+            if let Some(k) = self.resolve(rule) {
+                self.select_index(k, &mut fx);
+            } else {
+                self.pending_select = Some(rule);
+            }
+        }
+
+        match self.phase.clone() {
+            Phase::Detecting | Phase::Failed(_) => {}
+            Phase::TargetSelected => {
+                self.follow_target(&image, full, &mut fx);
+                if !refs_lit {
+                    push_bounded(&mut self.before, image.clone(), self.cfg.ref_frames);
+                }
+                if self.confirmed && self.before.len() >= self.cfg.ref_frames {
+                    self.refs_on = true;
+                    self.after.clear();
+                    self.settle_left = self.cfg.ref_settle_frames;
+                    fx.push(Effect::SetRefs(true));
+                    self.set_phase(Phase::ReferencesOn, &mut fx);
+                }
+            }
+            Phase::ReferencesOn => {
+                self.follow_target(&image, full, &mut fx);
+                let lit = match frame.meta.refs_on {
+                    Some(on) => on,
+                    None if self.settle_left > 0 => {
+                        self.settle_left -= 1;
+                        false
+                    }
+                    None => true,
+                };
+                if lit {
+                    self.after.push(image.clone());
+                }
+                if self.after.len() >= self.cfg.ref_frames {
+                    self.try_identify(&mut fx);
+                }
+            }
+            Phase::Identified => {
+                self.follow_target(&image, false, &mut fx);
+                self.track_refs(&image, dt);
+            }
+            Phase::Aligning | Phase::Holding => {
+                self.follow_target(&image, false, &mut fx);
+                self.track_refs(&image, dt);
+                self.control(&image, dt, refs_lit, &mut fx);
+            }
+            Phase::Safe(reason) => {
+                self.follow_target(&image, false, &mut fx);
+                self.track_refs(&image, dt);
+                self.try_resume(&reason, &mut fx);
+            }
+        }
+        self.update_snapshot(frame, hot.len());
+        fx
+    }
+
+    fn is_closed_loop(&self) -> bool {
+        matches!(
+            self.phase,
+            Phase::Identified | Phase::Aligning | Phase::Holding | Phase::Safe(_)
+        )
+    }
+
+    fn resolve(&self, rule: AutoSelect) -> Option<usize> {
+        if self.candidates.is_empty() {
+            return None;
+        }
+        match rule {
+            // Candidates are kept brightest first.
+            AutoSelect::Brightest => Some(0),
+            AutoSelect::Index(k) => (k < self.candidates.len()).then_some(k),
+            AutoSelect::Nearest(p) => self
+                .candidates
+                .iter()
+                .enumerate()
+                .min_by(|a, b| a.1.centroid.dist(p).total_cmp(&b.1.centroid.dist(p)))
+                .map(|(k, _)| k),
+        }
+    }
+
+    fn select_index(&mut self, k: usize, fx: &mut Vec<Effect>) {
+        if !matches!(self.phase, Phase::Detecting | Phase::TargetSelected) {
+            fx.push(warn(
+                "the target is fixed once confirmed: abort to choose again",
+            ));
+            return;
+        }
+        let Some(b) = self.candidates.get(k) else {
+            fx.push(warn(&format!(
+                "no candidate {k}: {} on the list",
+                self.candidates.len()
+            )));
+            return;
+        };
+        self.selected = Some(k);
+        self.target = Some(TargetTrack {
+            raw: Some(b.centroid),
+            filtered: b.centroid,
+            aim: b.centroid,
+            brightness: b.brightness,
+            radius: b.radius,
+            missed: 0,
+        });
+        self.confirmed = false;
+        fx.push(info(&format!(
+            "target: candidate {k} at ({:.1}, {:.1})",
+            b.centroid.x, b.centroid.y
+        )));
+        self.set_phase(Phase::TargetSelected, fx);
+    }
+
+    /// Follow the target: the candidate nearest the filtered centroid (full
+    /// detection) or a windowed re-measurement (closed loop).
+    fn follow_target(&mut self, image: &Image, use_candidates: bool, fx: &mut Vec<Effect>) {
+        let Some(t) = self.target.as_mut() else {
+            return;
+        };
+        let window = self.cfg.target_window;
+        let found = if use_candidates {
+            self.candidates
+                .iter()
+                .enumerate()
+                .filter(|(_, b)| b.centroid.dist(t.filtered) <= window)
+                .min_by(|a, b| {
+                    a.1.centroid
+                        .dist(t.filtered)
+                        .total_cmp(&b.1.centroid.dist(t.filtered))
+                })
+                .map(|(k, b)| (Some(k), b.centroid, b.brightness, b.radius))
+        } else {
+            measure_near(image, t.filtered, self.cfg.track_window, t.radius)
+                .filter(|b| b.centroid.dist(t.filtered) <= window)
+                .map(|b| (None, b.centroid, b.brightness, b.radius))
+        };
+        match found {
+            Some((k, c, brightness, radius)) => {
+                let a = self.cfg.centroid_alpha;
+                t.filtered = t.filtered * (1.0 - a) + c * a;
+                t.raw = Some(c);
+                t.brightness = brightness;
+                if use_candidates {
+                    t.radius = radius;
+                }
+                t.missed = 0;
+                if k.is_some() {
+                    self.selected = k;
+                }
+            }
+            None => {
+                t.raw = None;
+                t.missed += 1;
+                if t.missed == 1 && matches!(self.phase, Phase::TargetSelected) {
+                    fx.push(warn("target not found in this frame"));
+                }
+            }
+        }
+        t.aim = match self.cfg.target_point {
+            TargetPoint::Centroid => t.filtered,
+            TargetPoint::Matched => {
+                matched::peak_near(image, t.filtered, self.cfg.mfd, self.cfg.track_window)
+                    .unwrap_or(t.filtered)
+            }
+        };
+    }
+
+    fn try_identify(&mut self, fx: &mut Vec<Effect>) {
+        let result = identify::identify(&self.before, &self.after, &self.cfg.identify);
+        match result {
+            Ok(ast) => {
+                let records = ast.refs.map(|b| SpotRecord {
+                    position: b.centroid,
+                    brightness: b.brightness,
+                    radius: b.radius,
+                });
+                fx.push(info(&format!(
+                    "references identified: science fiber at ({:.1}, {:.1})",
+                    ast.fiber.x, ast.fiber.y
+                )));
+                self.tracker = Some(RefTracker::new(
+                    records,
+                    self.cfg.identify.fiber_offset,
+                    self.cfg.track.clone(),
+                ));
+                self.asterism = Some(ast);
+                self.set_phase(Phase::Identified, fx);
+                if self.cfg.auto_align {
+                    self.pi.reset();
+                    self.set_phase(Phase::Aligning, fx);
+                }
+            }
+            Err(e) if self.retries_left > 0 => {
+                self.retries_left -= 1;
+                self.after.clear();
+                fx.push(warn(&format!("{e}; retrying ({} left)", self.retries_left)));
+            }
+            Err(e) => {
+                self.stop(fx);
+                self.fail(format!("reference identification failed: {e}"), fx);
+            }
+        }
+    }
+
+    /// Predict from the commanded velocity, then let a good measured match
+    /// overrule the prediction.
+    fn track_refs(&mut self, image: &Image, dt: f64) {
+        let Some(tr) = self.tracker.as_mut() else {
+            return;
+        };
+        tr.predict(self.velocity, dt);
+        let pos = tr.positions();
+        let recs = tr.records();
+        let mut measured = [recs[0]; 3];
+        let mut all = true;
+        for i in 0..3 {
+            match measure_near(image, pos[i], self.cfg.track_window, recs[i].radius) {
+                Some(m) => {
+                    measured[i] = SpotRecord {
+                        position: m.centroid,
+                        brightness: m.brightness,
+                        radius: recs[i].radius,
+                    }
+                }
+                None => all = false,
+            }
+        }
+        let u = tr.correct(all.then_some(&measured));
+        self.snapshot.tracked_by_measurement =
+            Some(u.source == crate::core::control::TrackSource::Measured);
+    }
+
+    fn control(&mut self, _image: &Image, dt: f64, refs_lit: bool, fx: &mut Vec<Effect>) {
+        let (Some(t), Some(tr)) = (&self.target, &self.tracker) else {
+            return;
+        };
+        let (missed, last_seen, aim) = (t.missed, t.filtered, t.aim);
+        let (predicted, fiber) = (tr.consecutive_predictions(), tr.fiber());
+        if missed > 0 {
+            self.stop(fx);
+            let why = format!("target lost near ({:.1}, {:.1})", last_seen.x, last_seen.y);
+            self.enter_safe(why, fx);
+            return;
+        }
+        if !refs_lit || predicted > self.cfg.max_predicted_frames {
+            self.stop(fx);
+            let why = if refs_lit {
+                "references lost: no measured match"
+            } else {
+                "references lost: the reference fibers are off"
+            };
+            self.enter_safe(why.to_string(), fx);
+            return;
+        }
+        if !self.link_up {
+            return;
+        }
+        let error = aim - fiber;
+        let v = self.pi.update(error, dt);
+        self.velocity = v;
+        fx.push(Effect::SetVelocity(v));
+        let sep = error.x.hypot(error.y);
+        if sep < self.cfg.lock_radius {
+            self.in_lock += 1;
+        } else {
+            self.in_lock = 0;
+        }
+        if self.phase == Phase::Aligning && self.in_lock >= self.cfg.lock_frames {
+            self.set_phase(Phase::Holding, fx);
+        } else if self.phase == Phase::Holding && sep > 3.0 * self.cfg.lock_radius {
+            self.set_phase(Phase::Aligning, fx);
+        }
+    }
+
+    fn enter_safe(&mut self, reason: String, fx: &mut Vec<Effect>) {
+        self.resume = Some(Phase::Aligning);
+        fx.push(Effect::Message(
+            Level::Error,
+            format!("{reason}: stage stopped"),
+        ));
+        self.phase = Phase::Safe(reason);
+    }
+
+    fn try_resume(&mut self, reason: &str, fx: &mut Vec<Effect>) {
+        if reason.starts_with("stage link") {
+            return;
+        }
+        let target_ok = self.target.as_ref().is_some_and(|t| t.missed == 0);
+        let refs_ok = self
+            .tracker
+            .as_ref()
+            .is_some_and(|t| t.consecutive_predictions() == 0);
+        let missed = self.target.as_ref().map_or(0, |t| t.missed);
+        if target_ok && refs_ok {
+            let back = self.resume.take().unwrap_or(Phase::Aligning);
+            self.pi.reset();
+            self.in_lock = 0;
+            fx.push(info("target and references found again: loop resumed"));
+            self.set_phase(back, fx);
+        } else if missed > self.cfg.lost_frames
+            || self
+                .tracker
+                .as_ref()
+                .is_some_and(|t| t.consecutive_predictions() > self.cfg.lost_frames)
+        {
+            self.fail(
+                format!("{reason} for more than {} frames", self.cfg.lost_frames),
+                fx,
+            );
+        }
+    }
+
+    fn stop(&mut self, fx: &mut Vec<Effect>) {
+        self.velocity = Point::default();
+        self.pi.reset();
+        fx.push(Effect::StopStage);
+    }
+
+    fn fail(&mut self, reason: String, fx: &mut Vec<Effect>) {
+        fx.push(Effect::Message(Level::Error, reason.clone()));
+        self.phase = Phase::Failed(reason);
+    }
+
+    fn set_phase(&mut self, p: Phase, fx: &mut Vec<Effect>) {
+        if self.phase != p {
+            fx.push(info(&format!("{} → {}", self.phase.name(), p.name())));
+            self.phase = p;
+        }
+    }
+
+    fn reset_sequence(&mut self) {
+        self.phase = Phase::Detecting;
+        self.selected = None;
+        self.pending_select = None;
+        self.target = None;
+        self.confirmed = false;
+        self.before.clear();
+        self.after.clear();
+        self.retries_left = self.cfg.identify_retries;
+        self.asterism = None;
+        self.tracker = None;
+        self.pi.reset();
+        self.velocity = Point::default();
+        self.in_lock = 0;
+        self.resume = None;
+    }
+
+    fn update_snapshot(&mut self, frame: &Frame, hot: usize) {
+        let s = &mut self.snapshot;
+        s.frame = frame.meta.index;
+        s.t = frame.meta.t;
+        s.phase = self.phase.clone();
+        s.params = self.cfg.detect.clone();
+        s.candidates = self.candidates.clone();
+        s.selected = self.selected;
+        s.target = self.target.clone();
+        s.references = self.tracker.as_ref().map(|t| t.positions());
+        s.fiber = self.tracker.as_ref().map(|t| t.fiber());
+        s.separation = match (&s.target, s.fiber) {
+            (Some(t), Some(f)) => Some(t.aim.dist(f)),
+            _ => None,
+        };
+        if self.tracker.is_none() {
+            s.tracked_by_measurement = None;
+        }
+        s.velocity = self.velocity;
+        s.hot_pixels = hot;
+        s.refs_on = self.refs_on;
+        s.stage_link_up = self.link_up;
+    }
+}
+
+/// Re-measure one object of blob radius `radius` near `p`.
+fn measure_near(image: &Image, p: Point, half_window: usize, radius: f64) -> Option<Blob> {
+    let roi = RoiParams {
+        half_window,
+        ..RoiParams::default()
+    };
+    remeasure(image, &[(p, radius / std::f64::consts::SQRT_2)], &roi)
+        .pop()
+        .flatten()
+}
+
+fn push_bounded(v: &mut Vec<Image>, img: Image, n: usize) {
+    v.push(img);
+    if v.len() > n {
+        v.remove(0);
+    }
+}
+
+fn info(s: &str) -> Effect {
+    Effect::Message(Level::Info, s.to_string())
+}
+
+fn warn(s: &str) -> Effect {
+    Effect::Message(Level::Warn, s.to_string())
+}

@@ -1,0 +1,220 @@
+//! Per-frame telemetry and the run summary.
+//!
+//! One row per frame processed, never skipped (the display may skip, the
+//! telemetry does not). Coupling figures are computed from the frame's
+//! complex fields when it has them (simulated frames and their recordings):
+//! η at the true fiber position (the FIBERX/FIBERY of the frame, falling back
+//! to the inferred one), η̂_max over the 25×25 grid around the target star,
+//! R = η/η̂_max and its 10-sample moving average (paper §3.1).
+
+use crate::core::acquire::Snapshot;
+use crate::core::coupling::{self, MovingAverage};
+use crate::core::frame::{Frame, Point};
+use serde::{Deserialize, Serialize};
+
+/// One frame of telemetry. Positions in 0-based pixels; NaN where unknown.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct TelemetryRow {
+    pub frame: u64,
+    pub t: f64,
+    pub state: String,
+    /// Filtered target centroid (the loop's star position).
+    pub star_x: f64,
+    pub star_y: f64,
+    /// Inferred science-fiber position.
+    pub fiber_x: f64,
+    pub fiber_y: f64,
+    /// |star − fiber| as the loop sees it, pixels and MFD.
+    pub separation_px: f64,
+    pub separation_mfd: f64,
+    pub eta: f64,
+    pub eta_max: f64,
+    pub r: f64,
+    pub r_avg10: f64,
+    /// True fiber position carried by the frame (simulator), pixels.
+    pub true_fiber_x: f64,
+    pub true_fiber_y: f64,
+    /// Commanded stage velocity, pixels per second.
+    pub vx: f64,
+    pub vy: f64,
+    pub refs_on: bool,
+    /// "measured" or "predicted" reference positions, "" before tracking.
+    pub tracking: String,
+    pub candidates: usize,
+    pub hot_pixels: usize,
+}
+
+impl TelemetryRow {
+    /// CSV header line matching [`TelemetryRow::csv`].
+    pub const CSV_HEADER: &'static str = "frame,t,state,star_x,star_y,fiber_x,fiber_y,separation_px,separation_mfd,eta,eta_max,r,r_avg10,true_fiber_x,true_fiber_y,vx,vy,refs_on,tracking,candidates,hot_pixels";
+
+    /// The row as one CSV line (no newline).
+    pub fn csv(&self) -> String {
+        format!(
+            "{},{:.4},{},{:.4},{:.4},{:.4},{:.4},{:.4},{:.5},{:.6},{:.6},{:.5},{:.5},{:.4},{:.4},{:.4},{:.4},{},{},{},{}",
+            self.frame,
+            self.t,
+            self.state,
+            self.star_x,
+            self.star_y,
+            self.fiber_x,
+            self.fiber_y,
+            self.separation_px,
+            self.separation_mfd,
+            self.eta,
+            self.eta_max,
+            self.r,
+            self.r_avg10,
+            self.true_fiber_x,
+            self.true_fiber_y,
+            self.vx,
+            self.vy,
+            self.refs_on,
+            self.tracking,
+            self.candidates,
+            self.hot_pixels
+        )
+    }
+}
+
+/// Builds telemetry rows frame after frame (it owns the R moving average).
+#[derive(Clone, Debug)]
+pub struct Telemetry {
+    mfd: f64,
+    r_avg: MovingAverage,
+}
+
+impl Telemetry {
+    pub fn new(mfd: f64) -> Self {
+        Self {
+            mfd,
+            r_avg: MovingAverage::new(10),
+        }
+    }
+
+    /// The row for `frame` after the sequence processed it (`snap`).
+    pub fn row(&mut self, frame: &Frame, snap: &Snapshot) -> TelemetryRow {
+        let nan = f64::NAN;
+        let star = snap.target.as_ref().map(|t| t.aim);
+        let (star_x, star_y) = star.map_or((nan, nan), |p| (p.x, p.y));
+        let (fiber_x, fiber_y) = snap.fiber.map_or((nan, nan), |p| (p.x, p.y));
+        let sep = snap.separation.unwrap_or(nan);
+        let true_fiber = frame.meta.fiber;
+        let (mut eta, mut eta_max, mut r) = (nan, nan, nan);
+        // Coupling only once the loop knows where the fiber is.
+        if let (Some(target), Some(fiber)) = (star, true_fiber.or(snap.fiber))
+            && snap.fiber.is_some()
+            && let Some(field) = nearest_field(frame, target)
+        {
+            let centre = snap.target.as_ref().and_then(|t| t.raw).unwrap_or(target);
+            let c = coupling::coupling(field, fiber, centre, self.mfd);
+            eta = c.eta;
+            eta_max = c.eta_max;
+            r = c.r;
+        }
+        let r_avg10 = if r.is_finite() {
+            self.r_avg.push(r)
+        } else {
+            nan
+        };
+        TelemetryRow {
+            frame: frame.meta.index,
+            t: frame.meta.t,
+            state: snap.phase.name().to_string(),
+            star_x,
+            star_y,
+            fiber_x,
+            fiber_y,
+            separation_px: sep,
+            separation_mfd: sep / self.mfd,
+            eta,
+            eta_max,
+            r,
+            r_avg10,
+            true_fiber_x: true_fiber.map_or(nan, |p| p.x),
+            true_fiber_y: true_fiber.map_or(nan, |p| p.y),
+            vx: snap.velocity.x,
+            vy: snap.velocity.y,
+            refs_on: snap.refs_on,
+            tracking: match snap.tracked_by_measurement {
+                Some(true) => "measured".into(),
+                Some(false) => "predicted".into(),
+                None => String::new(),
+            },
+            candidates: snap.candidates.len(),
+            hot_pixels: snap.hot_pixels,
+        }
+    }
+}
+
+/// The star field nearest the target (the selected component of a binary).
+fn nearest_field(frame: &Frame, target: Point) -> Option<&crate::core::frame::StarField> {
+    frame
+        .fields
+        .iter()
+        .min_by(|a, b| a.position.dist(target).total_cmp(&b.position.dist(target)))
+}
+
+/// What a whole run amounted to.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Summary {
+    pub frames: usize,
+    /// First frame in holding, if the loop locked.
+    pub locked_at_frame: Option<u64>,
+    /// First frame the references were identified.
+    pub identified_at_frame: Option<u64>,
+    /// Separation at identification, MFD.
+    pub initial_separation_mfd: f64,
+    /// Median separation over the last 50 frames, MFD.
+    pub final_separation_mfd: f64,
+    /// Mean of the 10-sample R average over the last 50 frames.
+    pub r_mean_last50: f64,
+    /// Mean of η over the last 50 frames.
+    pub eta_mean_last50: f64,
+    pub final_state: String,
+    pub frames_dropped: u64,
+}
+
+/// Summarize telemetry rows.
+pub fn summarize(rows: &[TelemetryRow], frames_dropped: u64) -> Summary {
+    let first_with = |pred: &dyn Fn(&TelemetryRow) -> bool| rows.iter().find(|r| pred(r));
+    let locked = first_with(&|r| r.state == "holding").map(|r| r.frame);
+    let ident = first_with(&|r| r.fiber_x.is_finite());
+    let last: Vec<&TelemetryRow> = rows.iter().rev().take(50).collect();
+    let mut seps: Vec<f64> = last
+        .iter()
+        .map(|r| r.separation_mfd)
+        .filter(|v| v.is_finite())
+        .collect();
+    seps.sort_by(f64::total_cmp);
+    let median = if seps.is_empty() {
+        f64::NAN
+    } else if seps.len() % 2 == 1 {
+        seps[seps.len() / 2]
+    } else {
+        0.5 * (seps[seps.len() / 2 - 1] + seps[seps.len() / 2])
+    };
+    let mean = |f: &dyn Fn(&TelemetryRow) -> f64| {
+        let v: Vec<f64> = last
+            .iter()
+            .map(|r| f(r))
+            .filter(|v| v.is_finite())
+            .collect();
+        if v.is_empty() {
+            f64::NAN
+        } else {
+            v.iter().sum::<f64>() / v.len() as f64
+        }
+    };
+    Summary {
+        frames: rows.len(),
+        locked_at_frame: locked,
+        identified_at_frame: ident.map(|r| r.frame),
+        initial_separation_mfd: ident.map_or(f64::NAN, |r| r.separation_mfd),
+        final_separation_mfd: median,
+        r_mean_last50: mean(&|r| r.r_avg10),
+        eta_mean_last50: mean(&|r| r.eta),
+        final_state: rows.last().map_or(String::new(), |r| r.state.clone()),
+        frames_dropped,
+    }
+}
