@@ -542,3 +542,47 @@ fn malformed_star_field() {
         "{msg}"
     );
 }
+
+#[test]
+fn gzipped_file_reads_like_the_original() {
+    let f = read_one("float32.fits.gz");
+    assert_pattern(&f, "float32.fits.gz", pattern);
+    assert_eq!(f.meta.index, 7);
+}
+
+#[test]
+fn corrupt_size_is_refused_without_allocating() {
+    // A header claiming 100000 × 100000 pixels in a file of two blocks.
+    let dir = tempfile::tempdir().unwrap();
+    let mut block = String::new();
+    for card in [
+        "SIMPLE  =                    T",
+        "BITPIX  =                  -32",
+        "NAXIS   =                    2",
+        "NAXIS1  =               100000",
+        "NAXIS2  =               100000",
+        "END",
+    ] {
+        block.push_str(&format!("{card:<80}"));
+    }
+    let mut bytes = block.into_bytes();
+    bytes.resize(2 * 2880, b' ');
+    let path = dir.path().join("huge.fits");
+    std::fs::write(&path, bytes).unwrap();
+    let (e, msg) = err_of(&path);
+    assert!(matches!(e, FitsError::TooLarge { .. }), "{msg}");
+}
+
+#[test]
+fn reader_can_move_between_threads() {
+    fn is_send<T: Send>(_: &T) {}
+    let reader = FitsReader::open(fixture("mef.fits")).unwrap();
+    is_send(&reader);
+    let frames = std::thread::spawn(move || {
+        let mut r = reader;
+        (0..r.len()).map(|k| r.read_frame(k).unwrap()).count()
+    })
+    .join()
+    .unwrap();
+    assert_eq!(frames, 2);
+}

@@ -53,6 +53,10 @@ use thiserror::Error;
 /// and the centroid need a few pixels around a star.
 pub const MIN_FRAME_SIZE: usize = 8;
 
+/// The largest image read, in pixels per frame (8192 × 8192, 256 MB as
+/// f32): a corrupt header cannot make the reader allocate without bound.
+pub const MAX_FRAME_PIXELS: usize = 1 << 26;
+
 /// What went wrong reading or writing a FITS file. Every message starts
 /// with the file (and the HDU or plane) it is about.
 #[derive(Debug, Error, Clone, PartialEq)]
@@ -91,6 +95,17 @@ pub enum FitsError {
         nx: usize,
         ny: usize,
         min: usize,
+    },
+
+    #[error(
+        "{file}[HDU {hdu}]: image of {nx}×{ny} pixels is larger than a frame can be ({max} pixels)"
+    )]
+    TooLarge {
+        file: String,
+        hdu: usize,
+        nx: usize,
+        ny: usize,
+        max: usize,
     },
 
     #[error(

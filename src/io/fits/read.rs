@@ -5,7 +5,7 @@
 
 use super::keys::{self, HeaderKey, KeyValue};
 use super::raw::{self, Card, Handle, RawError};
-use super::{FitsError, MIN_FRAME_SIZE};
+use super::{FitsError, MAX_FRAME_PIXELS, MIN_FRAME_SIZE};
 use crate::core::frame::{Frame, FrameMeta, Point, StarField};
 use ndarray::Array2;
 use num_complex::Complex32;
@@ -166,6 +166,15 @@ impl FitsReader {
                     min: MIN_FRAME_SIZE,
                 });
             }
+            if nx.saturating_mul(ny) > MAX_FRAME_PIXELS {
+                return Err(FitsError::TooLarge {
+                    file: self.file.clone(),
+                    hdu,
+                    nx,
+                    ny,
+                    max: MAX_FRAME_PIXELS,
+                });
+            }
             let planes = dims.get(2).map(|&n| n as usize);
             last_frame_hdu = Some((hdu, planes.is_some()));
             match planes {
@@ -277,6 +286,11 @@ impl FitsReader {
             )));
         }
         let (nx, ny) = (dims[0] as usize, dims[1] as usize);
+        if nx.saturating_mul(ny) > MAX_FRAME_PIXELS {
+            return Err(bad(format!(
+                "{nx}×{ny} samples, more than a frame can have"
+            )));
+        }
         let ctx = KeyCtx {
             file: &self.file,
             hdu,
