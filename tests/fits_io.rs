@@ -343,6 +343,11 @@ fn astropy_other_bitpix() {
 }
 
 #[test]
+fn degenerate_trailing_axes_are_a_2d_frame() {
+    assert_pattern(&read_one("four_d.fits"), "four_d", pattern);
+}
+
+#[test]
 fn astropy_compressed() {
     let f = read_one("rice.fits");
     assert_pattern(&f, "rice", |x, y| 100.0 * x as f64 + y as f64);
@@ -394,6 +399,14 @@ fn astropy_multi_extension_skips_tables() {
             .unwrap()
             .ends_with("mef.fits[HDU 3]")
     );
+    // HDU 3 inherits the primary's DATE-OBS and EXPTIME; HDU 1 does not.
+    assert_eq!(frames[0].meta.date_obs, None);
+    assert_eq!((frames[0].meta.exptime, frames[0].meta.t), (0.0, 0.0));
+    assert_eq!(
+        frames[1].meta.date_obs.as_deref(),
+        Some("2024-03-05T01:02:03.000")
+    );
+    assert_eq!((frames[1].meta.exptime, frames[1].meta.t), (0.1, 0.1));
 }
 
 // ---- bad input: a clear error naming the file ----

@@ -30,12 +30,17 @@
 //! is read as f32 with BZERO/BSCALE applied; tile-compressed HDUs and
 //! gzipped files are read transparently by cfitsio; tables are skipped.
 //! Metadata come from the keys above when present (EXPOSURE is accepted for
-//! EXPTIME). Frame `k` of a cube has FRAMENUM + k as its index and
-//! SEQTIME + k·EXPTIME as its time. HDUs are numbered from 0 (the primary),
+//! EXPTIME); an extension with INHERIT = T also sees the primary header's
+//! keys. Frame `k` of a cube has FRAMENUM + k as its index and
+//! SEQTIME + k·EXPTIME as its time; without SEQTIME, frames are taken as
+//! back-to-back exposures (time = position in the file × EXPTIME).
+//! Trailing axes of length 1 (NAXIS4 = 1) are ignored. HDUs are numbered from 0 (the primary),
 //! as in cfitsio's `file.fits[n]` syntax and astropy.
 //!
 //! Every error names the file, and the HDU or plane where it applies; bad
 //! input never panics.
+//! [`FitsError::Truncated`] is also what a file still being written by a
+//! camera gives: a directory watcher can retry it.
 
 mod keys;
 mod raw;

@@ -67,6 +67,12 @@ impl FitsReader {
             file: file.clone(),
             reason: "the path is not valid UTF-8, which cfitsio needs".into(),
         })?;
+        if cpath.contains('[') {
+            return Err(FitsError::Unreadable {
+                file,
+                reason: "cfitsio reads '[' in a file name as an HDU or filter selector".into(),
+            });
+        }
         let mut handle = Handle::open_readonly(cpath).map_err(|e| open_error(&file, e))?;
         let hdus = handle
             .num_hdus()
@@ -113,10 +119,15 @@ impl FitsReader {
             if kind != raw::IMAGE_HDU {
                 continue; // tables: not frames
             }
-            let (_bitpix, dims) = self
+            let (_bitpix, mut dims) = self
                 .handle
                 .image_param()
                 .map_err(|e| data_error(&self.file, &loc, "reading the image size", e))?;
+            // Degenerate trailing axes (NAXIS4 = 1, as some software
+            // writes) do not change the pixel order: drop them.
+            while dims.len() > 3 && dims.last() == Some(&1) {
+                dims.pop();
+            }
             if dims.is_empty() || dims.contains(&0) {
                 continue; // header only (e.g. the empty primary of a MEF)
             }
@@ -211,8 +222,30 @@ impl FitsReader {
     /// The scene keys of frame `k`'s header (see [`read_frame_keys`]).
     pub fn frame_keys(&mut self, k: usize) -> Result<Vec<HeaderKey>, FitsError> {
         let slot = self.slot(k)?;
-        let cards = self.cards_of(slot.hdu)?;
+        let cards = self.frame_cards(slot.hdu)?;
         Ok(keys::extra_keys(&cards))
+    }
+
+    /// A frame HDU's cards; an extension with INHERIT = T also sees the
+    /// primary header's keys after its own (the FITS inheritance
+    /// convention), so a camera's DATE-OBS in the primary applies.
+    fn frame_cards(&mut self, hdu: usize) -> Result<Vec<Card>, FitsError> {
+        let mut cards = self.cards_of(hdu)?;
+        let inherit = keys::find(&cards, "INHERIT").is_some_and(|c| c.value == "T");
+        if hdu > 0 && inherit {
+            let primary = self.cards_of(0)?;
+            // Back to the frame's HDU, whose pixels are read next.
+            let loc = hdu_loc(&self.file, hdu);
+            self.handle
+                .move_to(hdu)
+                .map_err(|e| data_error(&self.file, &loc, "reading the header", e))?;
+            cards.extend(
+                primary
+                    .into_iter()
+                    .filter(|c| !keys::is_structural(&c.name) && c.name != "INHERIT"),
+            );
+        }
+        Ok(cards)
     }
 
     fn cards_of(&mut self, hdu: usize) -> Result<Vec<Card>, FitsError> {
@@ -227,7 +260,7 @@ impl FitsReader {
     /// files written by smfcouple, its star fields.
     pub fn read_frame(&mut self, k: usize) -> Result<Frame, FitsError> {
         let slot = self.slot(k)?;
-        let cards = self.cards_of(slot.hdu)?;
+        let cards = self.frame_cards(slot.hdu)?;
         let location = match (slot.plane, slot.hdu) {
             (None, hdu) => hdu_loc(&self.file, hdu),
             (Some(p), 0) => format!("{} plane {p}", self.file),
