@@ -1,6 +1,6 @@
 //! FITS frames in and out: one file per simulated frame (with the stars'
 //! complex fields), and any 2-D image, cube or multi-extension file other
-//! software writes, read into [`Frame`]s.
+//! software writes, read into [`Frame`](crate::core::frame::Frame)s.
 //!
 //! # Layout
 //!
