@@ -599,3 +599,28 @@ fn reader_can_move_between_threads() {
     .unwrap();
     assert_eq!(frames, 2);
 }
+
+#[test]
+fn minimal_frame_round_trips() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("min.fits");
+    let image = Array2::from_shape_fn((9, 11), |(y, x)| (x * 100 + y) as f32 - 0.375);
+    let frame = Frame::from_image(3, image);
+    write_frame(&path, &frame, &WriteOptions::default()).unwrap();
+    let mut got = read_frames(&path).unwrap().remove(0);
+    got.meta.source = None;
+    assert_eq!(got, frame);
+    assert!(read_frame_keys(&path).unwrap().is_empty());
+}
+
+#[test]
+fn unwritable_path_names_the_file() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("no-such-dir").join("f.fits");
+    let frame = Frame::from_image(0, Array2::zeros((8, 8)));
+    let msg = write_frame(&path, &frame, &WriteOptions::default())
+        .unwrap_err()
+        .to_string();
+    assert!(msg.starts_with(&path.display().to_string()), "{msg}");
+    assert!(msg.contains("creating the file failed"), "{msg}");
+}
