@@ -343,6 +343,11 @@ fn astropy_other_bitpix() {
 }
 
 #[test]
+fn degenerate_trailing_axes_are_a_2d_frame() {
+    assert_pattern(&read_one("four_d.fits"), "four_d", pattern);
+}
+
+#[test]
 fn astropy_compressed() {
     let f = read_one("rice.fits");
     assert_pattern(&f, "rice", |x, y| 100.0 * x as f64 + y as f64);
@@ -394,6 +399,14 @@ fn astropy_multi_extension_skips_tables() {
             .unwrap()
             .ends_with("mef.fits[HDU 3]")
     );
+    // HDU 3 inherits the primary's DATE-OBS and EXPTIME; HDU 1 does not.
+    assert_eq!(frames[0].meta.date_obs, None);
+    assert_eq!((frames[0].meta.exptime, frames[0].meta.t), (0.0, 0.0));
+    assert_eq!(
+        frames[1].meta.date_obs.as_deref(),
+        Some("2024-03-05T01:02:03.000")
+    );
+    assert_eq!((frames[1].meta.exptime, frames[1].meta.t), (0.1, 0.1));
 }
 
 // ---- bad input: a clear error naming the file ----
@@ -541,4 +554,73 @@ fn malformed_star_field() {
         msg.contains("bad_field.fits[HDU 1]: star field \"STAR\": expected a 2 × ny × nx cube"),
         "{msg}"
     );
+}
+
+#[test]
+fn gzipped_file_reads_like_the_original() {
+    let f = read_one("float32.fits.gz");
+    assert_pattern(&f, "float32.fits.gz", pattern);
+    assert_eq!(f.meta.index, 7);
+}
+
+#[test]
+fn corrupt_size_is_refused_without_allocating() {
+    // A header claiming 100000 × 100000 pixels in a file of two blocks.
+    let dir = tempfile::tempdir().unwrap();
+    let mut block = String::new();
+    for card in [
+        "SIMPLE  =                    T",
+        "BITPIX  =                  -32",
+        "NAXIS   =                    2",
+        "NAXIS1  =               100000",
+        "NAXIS2  =               100000",
+        "END",
+    ] {
+        block.push_str(&format!("{card:<80}"));
+    }
+    let mut bytes = block.into_bytes();
+    bytes.resize(2 * 2880, b' ');
+    let path = dir.path().join("huge.fits");
+    std::fs::write(&path, bytes).unwrap();
+    let (e, msg) = err_of(&path);
+    assert!(matches!(e, FitsError::TooLarge { .. }), "{msg}");
+}
+
+#[test]
+fn reader_can_move_between_threads() {
+    fn is_send<T: Send>(_: &T) {}
+    let reader = FitsReader::open(fixture("mef.fits")).unwrap();
+    is_send(&reader);
+    let frames = std::thread::spawn(move || {
+        let mut r = reader;
+        (0..r.len()).map(|k| r.read_frame(k).unwrap()).count()
+    })
+    .join()
+    .unwrap();
+    assert_eq!(frames, 2);
+}
+
+#[test]
+fn minimal_frame_round_trips() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("min.fits");
+    let image = Array2::from_shape_fn((9, 11), |(y, x)| (x * 100 + y) as f32 - 0.375);
+    let frame = Frame::from_image(3, image);
+    write_frame(&path, &frame, &WriteOptions::default()).unwrap();
+    let mut got = read_frames(&path).unwrap().remove(0);
+    got.meta.source = None;
+    assert_eq!(got, frame);
+    assert!(read_frame_keys(&path).unwrap().is_empty());
+}
+
+#[test]
+fn unwritable_path_names_the_file() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("no-such-dir").join("f.fits");
+    let frame = Frame::from_image(0, Array2::zeros((8, 8)));
+    let msg = write_frame(&path, &frame, &WriteOptions::default())
+        .unwrap_err()
+        .to_string();
+    assert!(msg.starts_with(&path.display().to_string()), "{msg}");
+    assert!(msg.contains("creating the file failed"), "{msg}");
 }

@@ -1,6 +1,6 @@
 //! FITS frames in and out: one file per simulated frame (with the stars'
 //! complex fields), and any 2-D image, cube or multi-extension file other
-//! software writes, read into [`Frame`]s.
+//! software writes, read into [`Frame`](crate::core::frame::Frame)s.
 //!
 //! # Layout
 //!
@@ -30,12 +30,17 @@
 //! is read as f32 with BZERO/BSCALE applied; tile-compressed HDUs and
 //! gzipped files are read transparently by cfitsio; tables are skipped.
 //! Metadata come from the keys above when present (EXPOSURE is accepted for
-//! EXPTIME). Frame `k` of a cube has FRAMENUM + k as its index and
-//! SEQTIME + k·EXPTIME as its time. HDUs are numbered from 0 (the primary),
+//! EXPTIME); an extension with INHERIT = T also sees the primary header's
+//! keys. Frame `k` of a cube has FRAMENUM + k as its index and
+//! SEQTIME + k·EXPTIME as its time; without SEQTIME, frames are taken as
+//! back-to-back exposures (time = position in the file × EXPTIME).
+//! Trailing axes of length 1 (NAXIS4 = 1) are ignored. HDUs are numbered from 0 (the primary),
 //! as in cfitsio's `file.fits[n]` syntax and astropy.
 //!
 //! Every error names the file, and the HDU or plane where it applies; bad
 //! input never panics.
+//! [`FitsError::Truncated`] is also what a file still being written by a
+//! camera gives: a directory watcher can retry it.
 
 mod keys;
 mod raw;
@@ -52,6 +57,10 @@ use thiserror::Error;
 /// The smallest frame accepted, in pixels along each axis: the blob finder
 /// and the centroid need a few pixels around a star.
 pub const MIN_FRAME_SIZE: usize = 8;
+
+/// The largest image read, in pixels per frame (8192 × 8192, 256 MB as
+/// f32): a corrupt header cannot make the reader allocate without bound.
+pub const MAX_FRAME_PIXELS: usize = 1 << 26;
 
 /// What went wrong reading or writing a FITS file. Every message starts
 /// with the file (and the HDU or plane) it is about.
@@ -91,6 +100,17 @@ pub enum FitsError {
         nx: usize,
         ny: usize,
         min: usize,
+    },
+
+    #[error(
+        "{file}[HDU {hdu}]: image of {nx}×{ny} pixels is larger than a frame can be ({max} pixels)"
+    )]
+    TooLarge {
+        file: String,
+        hdu: usize,
+        nx: usize,
+        ny: usize,
+        max: usize,
     },
 
     #[error(
