@@ -1,24 +1,58 @@
-//! The `smfcouple` command line: parses arguments and runs a subcommand.
+//! The `smfcouple` command line: parses arguments, runs a subcommand and
+//! reports errors (anyhow at this edge; the library's errors name the file,
+//! frame or field at fault).
 
 use clap::{CommandFactory, Parser, Subcommand};
+use smfcouple::commands;
 
 /// Couple starlight into a single-mode fiber behind adaptive optics.
+///
+/// Run with no subcommand to open the operator interface on the simulator.
 #[derive(Parser, Debug)]
-#[command(name = "smfcouple", version, about)]
+#[command(name = "smfcouple", version, about, long_about = None)]
 struct Cli {
     #[command(subcommand)]
     command: Option<Command>,
 }
 
 #[derive(Subcommand, Debug)]
-enum Command {}
+enum Command {
+    /// Write a simulated acquisition sequence as FITS frames.
+    Simulate(commands::simulate::Args),
+    /// The paper's Fig. 1: peak intensity with AO off and on.
+    Ao(commands::ao::Args),
+    /// Detect blobs on one FITS frame (LoG, as scikit-image's blob_log).
+    Detect(commands::detect::Args),
+    /// Run the whole acquisition without a terminal; print a summary.
+    Headless(commands::headless::Args),
+    /// The paper's Fig. 7: binary-companion contamination against separation.
+    Contamination(commands::contamination::Args),
+    /// Write the paper's figures (1, 5, 7) as PNG and SVG with a summary.
+    Report(commands::report::Args),
+    /// Time each stage of the pipeline (medians over repeated runs).
+    Bench(commands::bench::Args),
+}
 
-fn main() -> anyhow::Result<()> {
+fn main() -> std::process::ExitCode {
     let cli = Cli::parse();
-    match cli.command {
+    let result = match cli.command {
         None => {
-            Cli::command().print_help()?;
+            let _ = Cli::command().print_help();
             Ok(())
+        }
+        Some(Command::Simulate(a)) => commands::simulate::run(&a),
+        Some(Command::Ao(a)) => commands::ao::run(&a),
+        Some(Command::Detect(a)) => commands::detect::run(&a),
+        Some(Command::Headless(a)) => commands::headless::run(&a),
+        Some(Command::Contamination(a)) => commands::contamination::run(&a),
+        Some(Command::Report(a)) => commands::report::run(&a),
+        Some(Command::Bench(a)) => commands::bench::run(&a),
+    };
+    match result {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("smfcouple: {e:#}");
+            std::process::ExitCode::FAILURE
         }
     }
 }

@@ -1,2 +1,10 @@
 //! The subcommands behind the CLI, one module each. They are the shell:
 //! they read files, print and write, and call the core.
+
+pub mod ao;
+pub mod bench;
+pub mod contamination;
+pub mod detect;
+pub mod headless;
+pub mod report;
+pub mod simulate;

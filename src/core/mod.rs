@@ -6,6 +6,7 @@
 
 pub mod acquire;
 pub mod closed_loop;
+pub mod contamination;
 pub mod control;
 pub mod coupling;
 pub mod detect;

@@ -3,4 +3,6 @@
 //! ones here.
 
 pub mod fits;
+pub mod plot;
 pub mod regions;
+pub mod telemetry;

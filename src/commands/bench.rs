@@ -1,0 +1,170 @@
+//! `bench`: the project's own benchmark, medians over repeated runs of each
+//! stage of the pipeline (criterion in `benches/` measures the same
+//! kernels with its statistics). `--json` prints one flat object, key →
+//! median.
+
+use crate::core::acquire::AcquireConfig;
+use crate::core::closed_loop::{ClosedLoop, Script};
+use crate::core::contamination::{ContaminationSetup, contamination};
+use crate::core::coupling;
+use crate::core::detect::{self, HotPixelParams, HotPixels, LogParams, RoiParams, remeasure};
+use crate::core::frame::Point;
+use crate::core::sim::scene::Scene;
+use crate::core::sim::simulator::Simulator;
+use std::collections::BTreeMap;
+use std::hint::black_box;
+use std::time::Instant;
+
+#[derive(clap::Args, Debug)]
+pub struct Args {
+    /// Print one JSON object: key → median.
+    #[arg(long)]
+    pub json: bool,
+    /// Run only the keys containing this text.
+    #[arg(long)]
+    pub only: Option<String>,
+    /// Scale the repetition counts (e.g. 0.2 for a quick look).
+    #[arg(long, default_value_t = 1.0)]
+    pub scale: f64,
+}
+
+/// Median of `reps` timings of `f`, in milliseconds (after one warm-up).
+pub fn median_ms(reps: usize, mut f: impl FnMut()) -> f64 {
+    f();
+    let mut t: Vec<f64> = (0..reps.max(1))
+        .map(|_| {
+            let t0 = Instant::now();
+            f();
+            t0.elapsed().as_secs_f64() * 1e3
+        })
+        .collect();
+    t.sort_by(f64::total_cmp);
+    t[t.len() / 2]
+}
+
+fn reps(n: usize, scale: f64) -> usize {
+    ((n as f64 * scale).round() as usize).max(3)
+}
+
+/// Run the benchmarks (all, or those whose key contains `only`).
+pub fn measure(only: Option<&str>, scale: f64) -> anyhow::Result<BTreeMap<String, f64>> {
+    let want = |k: &str| only.is_none_or(|o| k.contains(o));
+    let mut out = BTreeMap::new();
+    let scene = Scene::preset("single").ok_or_else(|| anyhow::anyhow!("no single preset"))?;
+
+    if want("simulate_frame_ms") {
+        let mut sim = Simulator::new(scene.clone(), 1)?;
+        sim.set_refs(true);
+        out.insert(
+            "simulate_frame_ms".into(),
+            median_ms(reps(300, scale), || {
+                black_box(sim.step());
+            }),
+        );
+    }
+
+    let mut sim = Simulator::new(scene.clone(), 2)?;
+    sim.set_refs(true);
+    let frame = sim.step();
+    let params = LogParams::default();
+    if want("detect_full_ms") {
+        let mut hot = HotPixels::new(HotPixelParams::default())?;
+        out.insert(
+            "detect_full_ms".into(),
+            median_ms(reps(200, scale), || {
+                black_box(detect::detect(&frame.image, &params, Some(&mut hot)).ok());
+            }),
+        );
+    }
+    if want("detect_roi_ms") {
+        let mut targets: Vec<(Point, f64)> = sim
+            .reference_positions()
+            .iter()
+            .map(|&p| (p, 1.6))
+            .collect();
+        targets.push((sim.star_positions()[0], 2.7));
+        let roi = RoiParams::default();
+        out.insert(
+            "detect_roi_ms".into(),
+            median_ms(reps(2000, scale), || {
+                black_box(remeasure(&frame.image, &targets, &roi));
+            }),
+        );
+    }
+    if want("coupling_ms")
+        && let Some(field) = frame.fields.first()
+    {
+        let star = field.position;
+        let fiber = star + Point::new(0.7, -0.4);
+        out.insert(
+            "coupling_ms".into(),
+            median_ms(reps(2000, scale), || {
+                black_box(coupling::coupling(field, fiber, star, 9.0));
+            }),
+        );
+    }
+    if want("track_frame_ms") {
+        // Bring a closed loop to holding, then time the core alone on the
+        // following frames (the simulation is outside the timing).
+        let mut cl = ClosedLoop::new(
+            scene.clone(),
+            3,
+            AcquireConfig::default(),
+            Script::default(),
+        )?;
+        for _ in 0..120 {
+            cl.step();
+        }
+        let n = reps(200, scale);
+        let mut t = Vec::with_capacity(n);
+        for _ in 0..n {
+            let frame = cl.sim.step();
+            let t0 = Instant::now();
+            let fx = cl.acq.frame(&frame);
+            t.push(t0.elapsed().as_secs_f64() * 1e3);
+            ClosedLoop::apply(&mut cl.sim, &fx);
+        }
+        t.sort_by(f64::total_cmp);
+        out.insert("track_frame_ms".into(), t[t.len() / 2]);
+    }
+    if want("headless_200_s") {
+        let ms = median_ms(reps(5, scale), || {
+            if let Ok(mut cl) = ClosedLoop::new(
+                scene.clone(),
+                1,
+                AcquireConfig::default(),
+                Script::default(),
+            ) {
+                black_box(cl.run(200));
+            }
+        });
+        out.insert("headless_200_s".into(), ms / 1e3);
+    }
+    if want("contamination_s") {
+        let seps: Vec<f64> = (0..20).map(|k| 0.5 + 0.5 * k as f64).collect();
+        let setup = ContaminationSetup::default();
+        let ms = median_ms(reps(5, scale), || {
+            black_box(contamination(&setup, &seps, |_, _| {}).ok());
+        });
+        out.insert("contamination_s".into(), ms / 1e3);
+    }
+    Ok(out)
+}
+
+pub fn run(a: &Args) -> anyhow::Result<()> {
+    anyhow::ensure!(
+        a.scale.is_finite() && a.scale > 0.0,
+        "--scale must be a positive number, got {}",
+        a.scale
+    );
+    let res = measure(a.only.as_deref(), a.scale)?;
+    if a.json {
+        println!("{}", serde_json::to_string(&res)?);
+    } else {
+        println!("{:<28} {:>12}", "benchmark", "median");
+        for (k, v) in &res {
+            println!("{k:<28} {v:>12.4}");
+        }
+    }
+    Ok(())
+}

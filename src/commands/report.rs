@@ -1,0 +1,197 @@
+//! `report`: the paper's figures from fresh seeded runs — Fig. 1 (AO off
+//! and on), Fig. 5 (a closed-loop single-star acquisition) and Fig. 7
+//! (binary contamination) — as PNG and SVG, with a markdown summary of
+//! their numbers.
+
+use crate::core::acquire::AcquireConfig;
+use crate::core::closed_loop::{ClosedLoop, Script};
+use crate::core::contamination::{ContaminationSetup, contamination};
+use crate::core::frame::Point;
+use crate::core::sim::ao::{AoSetup, ao_experiment};
+use crate::core::sim::optics::{PsfEngine, Pupil};
+use crate::core::sim::scene::{Scene, Turbulence};
+use crate::core::sim::screen::{PhaseScreen, ScreenParams};
+use crate::core::telemetry::summarize;
+use crate::io::plot;
+use anyhow::Context;
+use ndarray::Array2;
+use std::fmt::Write as _;
+use std::path::PathBuf;
+
+#[derive(clap::Args, Debug)]
+pub struct Args {
+    /// Output directory (created if missing).
+    #[arg(long)]
+    pub out: PathBuf,
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+}
+
+/// One AO-off and one AO-on image of the same screen, each over the
+/// diffraction-limited peak.
+fn fig1_images(seed: u64) -> (Array2<f32>, Array2<f32>, f64, f64) {
+    let t = Turbulence::default();
+    let setup = AoSetup::default();
+    let n = setup.size;
+    let pupil = Pupil::new(n, setup.sampling, setup.obstruction);
+    let side = pupil.side();
+    let peak = pupil.peak_fraction();
+    let d = pupil.diameter;
+    let mut engine = PsfEngine::new(pupil);
+    let screen = PhaseScreen::from_seed(
+        ScreenParams {
+            n: setup.screen_size,
+            r0: d / t.d_over_r0,
+            l0: setup.l0_over_d * d,
+            subharmonics: setup.subharmonics,
+        },
+        seed,
+    );
+    let mut raw = Array2::<f32>::zeros((side, side));
+    let x0 = (setup.screen_size - side) as f64 / 2.0;
+    screen.sample_into(x0, x0, 1.0, &mut raw);
+    let ao = t.d_over_r0_ao.unwrap_or(t.d_over_r0);
+    let scale = (ao / t.d_over_r0).powf(5.0 / 6.0) as f32;
+    let c = Point::new((n / 2) as f64, (n / 2) as f64);
+    let mut off = Array2::<f32>::zeros((n, n));
+    let mut on = Array2::<f32>::zeros((n, n));
+    engine.intensity(raw.view(), c, 1.0, &mut off);
+    let scaled = raw.mapv(|v| v * scale);
+    engine.intensity(scaled.view(), c, 1.0, &mut on);
+    off.mapv_inplace(|v| v / peak as f32);
+    on.mapv_inplace(|v| v / peak as f32);
+    let (ci, cj) = (n / 2, n / 2);
+    let (a, b) = (off[[ci, cj]] as f64, on[[ci, cj]] as f64);
+    // Show the central 128 × 128 pixels.
+    let crop = |img: &Array2<f32>| img.slice(ndarray::s![64..192, 64..192]).to_owned();
+    (crop(&off), crop(&on), a, b)
+}
+
+pub fn run(a: &Args) -> anyhow::Result<()> {
+    std::fs::create_dir_all(&a.out)
+        .with_context(|| format!("{}: cannot create the output directory", a.out.display()))?;
+    let mut md = String::new();
+    writeln!(md, "# smfcouple report (seed {})\n", a.seed)?;
+
+    // Fig. 1
+    let t = Turbulence::default();
+    let ao = t.d_over_r0_ao.unwrap_or(t.d_over_r0);
+    let rep = ao_experiment(&AoSetup::default(), t.d_over_r0, ao, 20, a.seed);
+    let (off, on, off_axis, on_axis) = fig1_images(a.seed);
+    for ext in ["png", "svg"] {
+        plot::image_pair(
+            &a.out.join(format!("fig1_ao.{ext}")),
+            (
+                &off,
+                &format!("AO off, D/r0 = {}: on-axis {off_axis:.3}", t.d_over_r0),
+            ),
+            (
+                &on,
+                &format!("AO on, D/r0' = {ao:.2}: on-axis {on_axis:.3}"),
+            ),
+        )?;
+    }
+    writeln!(
+        md,
+        "## Fig. 1: AO off and on (D/r0 = {}, D/r0' = {ao})\n",
+        t.d_over_r0
+    )?;
+    writeln!(md, "Over the diffraction-limited peak, 20 realizations:\n")?;
+    writeln!(md, "| figure | AO off | AO on |\n|---|---|---|")?;
+    writeln!(
+        md,
+        "| on-axis intensity (mean ± std) | {:.4} ± {:.4} | {:.4} ± {:.4} |",
+        rep.off.on_axis_mean, rep.off.on_axis_std, rep.on.on_axis_mean, rep.on.on_axis_std
+    )?;
+    writeln!(
+        md,
+        "| image maximum (mean) | {:.4} | {:.4} |",
+        rep.off.image_max_mean, rep.on.image_max_mean
+    )?;
+    writeln!(
+        md,
+        "| peak of the mean PSF | {:.4} | {:.4} |\n",
+        rep.off.mean_psf_peak, rep.on.mean_psf_peak
+    )?;
+    writeln!(md, "The paper: 0.029 (off) and 0.496 (on).\n")?;
+
+    // Fig. 5
+    let scene = Scene::preset("single").context("the single preset")?;
+    let mut cl = ClosedLoop::new(scene, a.seed, AcquireConfig::default(), Script::default())?;
+    let rows = cl.run(200);
+    let s = summarize(&rows, 0);
+    for ext in ["png", "svg"] {
+        plot::acquisition(&a.out.join(format!("fig5_acquisition.{ext}")), &rows, 9.0)?;
+    }
+    writeln!(
+        md,
+        "## Fig. 5: single-star acquisition (200 frames of 50 ms)\n"
+    )?;
+    let frame_t = |k: Option<u64>| {
+        k.map_or("never".into(), |k| {
+            format!("frame {k} (t = {:.2} s)", k as f64 * 0.05)
+        })
+    };
+    writeln!(
+        md,
+        "- references identified: {}",
+        frame_t(s.identified_at_frame)
+    )?;
+    writeln!(md, "- holding from: {}", frame_t(s.locked_at_frame))?;
+    writeln!(
+        md,
+        "- separation at identification: {:.2} MFD",
+        s.initial_separation_mfd
+    )?;
+    writeln!(
+        md,
+        "- final separation (median of the last 50 frames): {:.3} MFD",
+        s.final_separation_mfd
+    )?;
+    writeln!(
+        md,
+        "- R, 10-sample average, mean of the last 50 frames: {:.3}",
+        s.r_mean_last50
+    )?;
+    writeln!(
+        md,
+        "- η, mean of the last 50 frames: {:.3}\n",
+        s.eta_mean_last50
+    )?;
+    writeln!(
+        md,
+        "The paper: 3.9 MFD down to about 0.11 MFD, smoothed R near 0.6–0.8.\n"
+    )?;
+
+    // Fig. 7
+    let seps: Vec<f64> = (2..=20).map(|k| 0.5 * k as f64).collect();
+    let setup = ContaminationSetup {
+        seed: a.seed,
+        ..ContaminationSetup::default()
+    };
+    let pts = contamination(&setup, &seps, |_, _| {})?;
+    for ext in ["png", "svg"] {
+        plot::contamination(&a.out.join(format!("fig7_contamination.{ext}")), &pts, 1.0)?;
+    }
+    writeln!(
+        md,
+        "## Fig. 7: equal-brightness binary, fiber on the target ({} realizations)\n",
+        setup.realizations
+    )?;
+    writeln!(md, "| separation / MFD | mean | std |\n|---|---|---|")?;
+    for p in &pts {
+        writeln!(
+            md,
+            "| {:.1} | {:.3e} | {:.3e} |",
+            p.separation_mfd, p.mean, p.std
+        )?;
+    }
+    writeln!(md, "\nThe paper: about 1e-3 near 5 MFD.")?;
+    let path = a.out.join("report.md");
+    std::fs::write(&path, md).with_context(|| format!("{}: cannot write", path.display()))?;
+    println!(
+        "wrote {} (figures 1, 5 and 7 as PNG and SVG)",
+        path.display()
+    );
+    Ok(())
+}

@@ -1,0 +1,273 @@
+//! Figures as PNG or SVG (plotters): the paper's Fig. 1 (AO off/on images),
+//! Fig. 5 (separation and R(t) against time) and Fig. 7 (contamination
+//! against separation). The format follows the file's extension. Text uses
+//! the embedded DejaVu Sans, so no system font is needed.
+
+use crate::core::contamination::ContaminationPoint;
+use crate::core::telemetry::TelemetryRow;
+use ndarray::Array2;
+use plotters::coord::Shift;
+use plotters::prelude::*;
+use std::path::Path;
+use std::sync::Once;
+
+#[derive(Debug, thiserror::Error)]
+#[error("{path}: cannot draw the figure: {reason}")]
+pub struct PlotError {
+    pub path: String,
+    pub reason: String,
+}
+
+fn register_font() {
+    static ONCE: Once = Once::new();
+    ONCE.call_once(|| {
+        // The embedded font is valid TrueType; a failure only leaves text out.
+        let _ = plotters::style::register_font(
+            "sans-serif",
+            FontStyle::Normal,
+            dejavu::sans::regular(),
+        );
+    });
+}
+
+/// Draw with `f` into an SVG or PNG file chosen by the extension.
+fn with_backend(
+    path: &Path,
+    size: (u32, u32),
+    f: impl Fn(DrawingArea<SVGBackend, Shift>) -> Result<(), String>,
+    g: impl Fn(DrawingArea<BitMapBackend, Shift>) -> Result<(), String>,
+) -> Result<(), PlotError> {
+    register_font();
+    let err = |reason: String| PlotError {
+        path: path.display().to_string(),
+        reason,
+    };
+    let ext = path
+        .extension()
+        .and_then(|e| e.to_str())
+        .map(str::to_ascii_lowercase);
+    match ext.as_deref() {
+        Some("svg") => f(SVGBackend::new(path, size).into_drawing_area()).map_err(err),
+        Some("png") => g(BitMapBackend::new(path, size).into_drawing_area()).map_err(err),
+        _ => Err(err("the file name must end in .svg or .png".into())),
+    }
+}
+
+fn e2s<E: std::fmt::Display>(e: E) -> String {
+    e.to_string()
+}
+
+/// Fig. 7: contamination (log scale) against separation in MFD, with the
+/// ±1σ spread over realizations as error bars.
+pub fn contamination(
+    path: &Path,
+    points: &[ContaminationPoint],
+    flux_ratio: f64,
+) -> Result<(), PlotError> {
+    macro_rules! draw {
+        ($root:expr) => {{
+            let root = $root;
+            root.fill(&WHITE).map_err(e2s)?;
+            let pos: Vec<&ContaminationPoint> = points.iter().filter(|p| p.mean > 0.0).collect();
+            let lo = pos
+                .iter()
+                .map(|p| p.mean)
+                .fold(f64::INFINITY, f64::min)
+                .max(1e-12);
+            let hi = pos
+                .iter()
+                .map(|p| p.mean + p.std)
+                .fold(0.0, f64::max)
+                .max(lo * 10.0);
+            let xmax = points.iter().map(|p| p.separation_mfd).fold(1.0, f64::max);
+            let mut chart = ChartBuilder::on(&root)
+                .caption(
+                    format!("Companion contamination (flux ratio {flux_ratio})"),
+                    ("sans-serif", 22),
+                )
+                .margin(12)
+                .x_label_area_size(40)
+                .y_label_area_size(70)
+                .build_cartesian_2d(0.0..xmax * 1.05, (lo / 3.0..hi * 3.0).log_scale())
+                .map_err(e2s)?;
+            chart
+                .configure_mesh()
+                .x_desc("separation / MFD")
+                .y_desc("<F_c η_c / F_t η_t>")
+                .y_label_formatter(&|v| format!("{v:.0e}"))
+                .draw()
+                .map_err(e2s)?;
+            chart
+                .draw_series(pos.iter().map(|p| {
+                    ErrorBar::new_vertical(
+                        p.separation_mfd,
+                        (p.mean - p.std).max(lo / 3.0),
+                        p.mean,
+                        p.mean + p.std,
+                        BLUE.filled(),
+                        6,
+                    )
+                }))
+                .map_err(e2s)?;
+            chart
+                .draw_series(LineSeries::new(
+                    pos.iter().map(|p| (p.separation_mfd, p.mean)),
+                    &BLUE,
+                ))
+                .map_err(e2s)?;
+            chart
+                .draw_series(
+                    pos.iter()
+                        .map(|p| Circle::new((p.separation_mfd, p.mean), 3, BLUE.filled())),
+                )
+                .map_err(e2s)?;
+            root.present().map_err(e2s)?;
+            Ok(())
+        }};
+    }
+    with_backend(path, (800, 560), |r| draw!(r), |r| draw!(r))
+}
+
+/// Fig. 5: star–fiber separation (MFD) and R(t) with its 10-sample average
+/// against time, with the identification time marked.
+pub fn acquisition(path: &Path, rows: &[TelemetryRow], mfd: f64) -> Result<(), PlotError> {
+    macro_rules! draw {
+        ($root:expr) => {{
+            let root = $root;
+            root.fill(&WHITE).map_err(e2s)?;
+            let (top, bottom) = root.split_vertically(300);
+            let tmax = rows.last().map_or(1.0, |r| r.t).max(0.1);
+            let smax = rows
+                .iter()
+                .map(|r| r.separation_mfd)
+                .filter(|v| v.is_finite())
+                .fold(0.5, f64::max);
+            let mut c1 = ChartBuilder::on(&top)
+                .caption(
+                    format!("Closed-loop acquisition (MFD = {mfd} px)"),
+                    ("sans-serif", 22),
+                )
+                .margin(10)
+                .x_label_area_size(30)
+                .y_label_area_size(60)
+                .build_cartesian_2d(0.0..tmax, 0.0..smax * 1.1)
+                .map_err(e2s)?;
+            c1.configure_mesh()
+                .y_desc("separation / MFD")
+                .draw()
+                .map_err(e2s)?;
+            c1.draw_series(LineSeries::new(
+                rows.iter()
+                    .filter(|r| r.separation_mfd.is_finite())
+                    .map(|r| (r.t, r.separation_mfd)),
+                &BLUE,
+            ))
+            .map_err(e2s)?
+            .label("separation")
+            .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], BLUE));
+            c1.configure_series_labels()
+                .border_style(BLACK)
+                .background_style(WHITE.mix(0.8))
+                .draw()
+                .map_err(e2s)?;
+            let mut c2 = ChartBuilder::on(&bottom)
+                .margin(10)
+                .x_label_area_size(40)
+                .y_label_area_size(60)
+                .build_cartesian_2d(0.0..tmax, 0.0..1.05)
+                .map_err(e2s)?;
+            c2.configure_mesh()
+                .x_desc("t / s")
+                .y_desc("R(t) = η / η̂_max")
+                .draw()
+                .map_err(e2s)?;
+            let orange = RGBColor(230, 120, 20);
+            c2.draw_series(LineSeries::new(
+                rows.iter().filter(|r| r.r.is_finite()).map(|r| (r.t, r.r)),
+                &orange,
+            ))
+            .map_err(e2s)?
+            .label("R(t)")
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], orange));
+            c2.draw_series(DashedLineSeries::new(
+                rows.iter()
+                    .filter(|r| r.r_avg10.is_finite())
+                    .map(|r| (r.t, r.r_avg10)),
+                6,
+                4,
+                RED.stroke_width(2),
+            ))
+            .map_err(e2s)?
+            .label("10-sample average")
+            .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], RED));
+            c2.configure_series_labels()
+                .position(SeriesLabelPosition::LowerRight)
+                .border_style(BLACK)
+                .background_style(WHITE.mix(0.8))
+                .draw()
+                .map_err(e2s)?;
+            root.present().map_err(e2s)?;
+            Ok(())
+        }};
+    }
+    with_backend(path, (900, 620), |r| draw!(r), |r| draw!(r))
+}
+
+/// Fig. 1: two images side by side on a common normalized scale (each over
+/// the diffraction-limited peak), with their captions.
+pub fn image_pair(
+    path: &Path,
+    left: (&Array2<f32>, &str),
+    right: (&Array2<f32>, &str),
+) -> Result<(), PlotError> {
+    macro_rules! draw {
+        ($root:expr) => {{
+            let root = $root;
+            root.fill(&WHITE).map_err(e2s)?;
+            let panels = root.split_evenly((1, 2));
+            for (area, (img, title)) in panels.iter().zip([left, right]) {
+                let (ny, nx) = img.dim();
+                let mut chart = ChartBuilder::on(area)
+                    .caption(title, ("sans-serif", 18))
+                    .margin(8)
+                    .build_cartesian_2d(0..nx, 0..ny)
+                    .map_err(e2s)?;
+                chart.configure_mesh().disable_mesh().draw().map_err(e2s)?;
+                let vmax = img.iter().cloned().fold(1e-12f32, f32::max) as f64;
+                chart
+                    .draw_series(img.indexed_iter().map(|((y, x), &v)| {
+                        // asinh stretch so the halo shows beside the core.
+                        let s = ((v as f64 / vmax * 50.0).asinh() / 50f64.asinh()).clamp(0.0, 1.0);
+                        let c = inferno(s);
+                        Rectangle::new([(x, ny - 1 - y), (x + 1, ny - y)], c.filled())
+                    }))
+                    .map_err(e2s)?;
+            }
+            root.present().map_err(e2s)?;
+            Ok(())
+        }};
+    }
+    with_backend(path, (1000, 520), |r| draw!(r), |r| draw!(r))
+}
+
+/// A compact inferno-like ramp (black → purple → orange → pale yellow).
+fn inferno(t: f64) -> RGBColor {
+    const STOPS: [(f64, [f64; 3]); 5] = [
+        (0.0, [0.0, 0.0, 4.0]),
+        (0.25, [87.0, 16.0, 110.0]),
+        (0.5, [188.0, 55.0, 84.0]),
+        (0.75, [249.0, 142.0, 9.0]),
+        (1.0, [252.0, 255.0, 164.0]),
+    ];
+    let t = t.clamp(0.0, 1.0);
+    let k = STOPS
+        .iter()
+        .rposition(|s| s.0 <= t)
+        .unwrap_or(0)
+        .min(STOPS.len() - 2);
+    let (t0, a) = STOPS[k];
+    let (t1, b) = STOPS[k + 1];
+    let f = (t - t0) / (t1 - t0);
+    let c = |i: usize| (a[i] + f * (b[i] - a[i])).round() as u8;
+    RGBColor(c(0), c(1), c(2))
+}
