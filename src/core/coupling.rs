@@ -7,8 +7,8 @@
 //! η = |Σ E·M*|² / (Σ|E|² Σ|M|²)
 //!
 //! with Σ|E|² over the whole field (light outside the window is lost, not
-//! ignored) and the overlap over a window of ±3 MFD around the fiber, where
-//! the mode has fallen to e^−36. The mode is separable, so the overlap is
+//! ignored) and the overlap over a window of ±2.5 MFD around the fiber, where
+//! the mode has fallen to e^−25 (below single precision). The mode is separable, so the overlap is
 //! computed as rows then columns. η̂_max is the best η over the 25 × 25 grid
 //! of 1 px trial positions around a centre (the star); R = η/η̂_max.
 
@@ -24,18 +24,27 @@ pub const GRID_HALF: i64 = 12;
 
 /// Half-width of the overlap window for a mode of `mfd`, pixels.
 fn half_window(mfd: f64) -> i64 {
-    (3.0 * mfd).ceil().max(1.0) as i64
+    (2.5 * mfd).ceil().max(1.0) as i64
 }
 
-/// Σ|E|² of a field (f64 accumulation in blocks).
+/// Σ|E|² of a field (8 f32 lanes per block of 1024 samples, blocks summed
+/// in f64).
 pub fn field_power(field: &StarField) -> f64 {
+    let Some(s) = field.field.as_slice() else {
+        return field.field.iter().map(|e| e.norm_sqr() as f64).sum();
+    };
     let mut total = 0.0f64;
-    if let Some(s) = field.field.as_slice() {
-        for chunk in s.chunks(64) {
-            total += chunk.iter().map(|e| e.norm_sqr()).sum::<f32>() as f64;
+    for block in s.chunks(1024) {
+        let mut acc = [0.0f32; 8];
+        let chunks = block.chunks_exact(8);
+        let rest = chunks.remainder();
+        for c in chunks {
+            for k in 0..8 {
+                acc[k] += c[k].re * c[k].re + c[k].im * c[k].im;
+            }
         }
-    } else {
-        total = field.field.iter().map(|e| e.norm_sqr() as f64).sum();
+        total += acc.iter().map(|&v| v as f64).sum::<f64>();
+        total += rest.iter().map(|e| e.norm_sqr() as f64).sum::<f64>();
     }
     total
 }
@@ -46,25 +55,40 @@ fn gauss(x0: i64, len: usize, c: f64, w: f64, out: &mut Vec<f32>) {
     let inv = 1.0 / (w * w);
     out.extend((0..len).map(|i| {
         let d = (x0 + i as i64) as f64 - c;
-        (-(d * d) * inv).exp() as f32
+        let g = (-(d * d) * inv).exp();
+        // Flush what would be an f32 subnormal: arithmetic on subnormals
+        // is two orders of magnitude slower on common CPUs.
+        if g < 1e-30 { 0.0 } else { g as f32 }
     }));
 }
 
-/// An 8-lane dot product (vectorizes without reassociation flags).
-fn dot(a: &[f32], b: &[f32]) -> f32 {
-    let mut acc = [0.0f32; 8];
-    let (ca, cb) = (a.chunks_exact(8), b.chunks_exact(8));
-    let (ra, rb) = (ca.remainder(), cb.remainder());
-    for (x, y) in ca.zip(cb) {
+/// Two 8-lane dot products sharing `g`: (Σ a·g, Σ b·g). Written with
+/// fixed-size lanes so it vectorizes without reassociation flags.
+fn dot2(a: &[f32], b: &[f32], g: &[f32]) -> (f32, f32) {
+    let n = g.len().min(a.len()).min(b.len());
+    let (a, b, g) = (&a[..n], &b[..n], &g[..n]);
+    let mut sa = [0.0f32; 8];
+    let mut sb = [0.0f32; 8];
+    let full = n / 8 * 8;
+    for ((x, y), w) in a[..full]
+        .chunks_exact(8)
+        .zip(b[..full].chunks_exact(8))
+        .zip(g[..full].chunks_exact(8))
+    {
+        let x: &[f32; 8] = x.try_into().unwrap_or(&[0.0; 8]);
+        let y: &[f32; 8] = y.try_into().unwrap_or(&[0.0; 8]);
+        let w: &[f32; 8] = w.try_into().unwrap_or(&[0.0; 8]);
         for k in 0..8 {
-            acc[k] += x[k] * y[k];
+            sa[k] += x[k] * w[k];
+            sb[k] += y[k] * w[k];
         }
     }
-    let mut s: f32 = acc.iter().sum();
-    for (x, y) in ra.iter().zip(rb) {
-        s += x * y;
+    let (mut ra, mut rb): (f32, f32) = (sa.iter().sum(), sb.iter().sum());
+    for k in full..n {
+        ra += a[k] * g[k];
+        rb += b[k] * g[k];
     }
-    s
+    (ra, rb)
 }
 
 /// A rectangular window of a field in image pixels, clipped to the field.
@@ -127,8 +151,9 @@ fn overlap_terms(field: &StarField, at: Point, mfd: f64) -> (f64, f64) {
     for j in 0..win.ny {
         let r = &re[j * win.nx..(j + 1) * win.nx];
         let m = &im[j * win.nx..(j + 1) * win.nx];
-        sr += (gy[j] * dot(r, &gx)) as f64;
-        si += (gy[j] * dot(m, &gx)) as f64;
+        let (a, b) = dot2(r, m, &gx);
+        sr += (gy[j] * a) as f64;
+        si += (gy[j] * b) as f64;
     }
     let mm = mode_power(&gx, &gy);
     (sr * sr + si * si, mm)
@@ -167,7 +192,14 @@ pub fn eta_max(field: &StarField, centre: Point, mfd: f64) -> (f64, Point) {
     eta_max_with_power(field, field_power(field), centre, mfd)
 }
 
+/// Lanes of the trial axis (25 trials padded for vector arithmetic).
+const LANES: usize = 32;
+
 /// η̂_max with Σ|E|² already known.
+///
+/// Trials sit at integer offsets, so every trial's 1-D mode is a slice of
+/// one longer Gaussian. Both passes run with the 25 trials as the inner,
+/// contiguous axis (axpy updates, which vectorize, instead of reductions).
 pub fn eta_max_with_power(field: &StarField, power: f64, centre: Point, mfd: f64) -> (f64, Point) {
     let half = half_window(mfd);
     let w = mfd / 2.0;
@@ -178,45 +210,95 @@ pub fn eta_max_with_power(field: &StarField, power: f64, centre: Point, mfd: f64
     if power <= 0.0 {
         return (0.0, centre);
     }
+    let nt = (2 * GRID_HALF + 1) as usize;
     let (mut re, mut im) = (Vec::new(), Vec::new());
     planes(field, &win, &mut re, &mut im);
-    let nt = (2 * GRID_HALF + 1) as usize;
-    // Row pass: for each trial x, the x-overlap of every window row.
-    let mut rows_re = vec![0.0f32; nt * win.ny];
-    let mut rows_im = vec![0.0f32; nt * win.ny];
-    let mut gxs = Vec::with_capacity(nt);
-    let mut g = Vec::new();
-    for ti in 0..nt {
-        let tx = centre.x + (ti as i64 - GRID_HALF) as f64;
-        gauss(win.x0, win.nx, tx, w, &mut g);
-        for j in 0..win.ny {
-            let r = &re[j * win.nx..(j + 1) * win.nx];
-            let m = &im[j * win.nx..(j + 1) * win.nx];
-            rows_re[ti * win.ny + j] = dot(r, &g);
-            rows_im[ti * win.ny + j] = dot(m, &g);
+    // rev_x[s + ti] = mode of trial ti at window column x, s = nx − 1 − x.
+    let rev_x = reversed_gauss(win.x0, win.nx, centre.x, w);
+    let rev_y = reversed_gauss(win.y0, win.ny, centre.y, w);
+    // Row pass: rows[j][ti] = Σ_x E(j, x) g_ti(x).
+    let mut rows_re = vec![[0.0f32; LANES]; win.ny];
+    let mut rows_im = vec![[0.0f32; LANES]; win.ny];
+    for j in 0..win.ny {
+        let (ar, ai) = (&mut rows_re[j], &mut rows_im[j]);
+        for x in 0..win.nx {
+            let s = win.nx - 1 - x;
+            let g: &[f32; LANES] = lanes(&rev_x, s);
+            let (er, ei) = (re[j * win.nx + x], im[j * win.nx + x]);
+            for k in 0..LANES {
+                ar[k] += er * g[k];
+                ai[k] += ei * g[k];
+            }
         }
-        gxs.push(g.iter().map(|&v| (v as f64).powi(2)).sum::<f64>());
     }
-    // Column pass.
+    // Column pass: acc[tj][ti] = Σ_j g_tj(j) rows[j][ti].
+    let mut acc_re = vec![[0.0f32; LANES]; nt];
+    let mut acc_im = vec![[0.0f32; LANES]; nt];
+    for j in 0..win.ny {
+        let s = win.ny - 1 - j;
+        let gj: &[f32; LANES] = lanes(&rev_y, s);
+        let (rr, ri) = (&rows_re[j], &rows_im[j]);
+        for tj in 0..nt {
+            let g = gj[tj];
+            if g == 0.0 {
+                continue;
+            }
+            let (ar, ai) = (&mut acc_re[tj], &mut acc_im[tj]);
+            for k in 0..LANES {
+                ar[k] += g * rr[k];
+                ai[k] += g * ri[k];
+            }
+        }
+    }
+    let mode_x = trial_mode_power(&rev_x, win.nx, nt);
+    let mode_y = trial_mode_power(&rev_y, win.ny, nt);
     let mut best = (f64::NEG_INFINITY, centre);
     for tj in 0..nt {
-        let ty = centre.y + (tj as i64 - GRID_HALF) as f64;
-        gauss(win.y0, win.ny, ty, w, &mut g);
-        let gy2: f64 = g.iter().map(|&v| (v as f64).powi(2)).sum();
         for ti in 0..nt {
-            let sr = dot(&rows_re[ti * win.ny..(ti + 1) * win.ny], &g) as f64;
-            let si = dot(&rows_im[ti * win.ny..(ti + 1) * win.ny], &g) as f64;
-            let mm = gxs[ti] * gy2;
-            if mm > 0.0 {
-                let e = (sr * sr + si * si) / (power * mm);
-                if e > best.0 {
-                    let tx = centre.x + (ti as i64 - GRID_HALF) as f64;
-                    best = (e, Point::new(tx, ty));
-                }
+            let mm = mode_x[ti] * mode_y[tj];
+            if mm <= 0.0 {
+                continue;
+            }
+            let (sr, si) = (acc_re[tj][ti] as f64, acc_im[tj][ti] as f64);
+            let e = (sr * sr + si * si) / (power * mm);
+            if e > best.0 {
+                let o = |t: usize| (t as i64 - GRID_HALF) as f64;
+                best = (e, Point::new(centre.x + o(ti), centre.y + o(tj)));
             }
         }
     }
     (best.0.max(0.0), best.1)
+}
+
+/// The long Gaussian of the trial grid, reversed and zero-padded so that
+/// `out[len − 1 − x + ti]` is trial ti's mode at window sample x
+/// (trial ti centred at c + ti − GRID_HALF).
+fn reversed_gauss(x0: i64, len: usize, c: f64, w: f64) -> Vec<f32> {
+    let nt = (2 * GRID_HALF + 1) as usize;
+    let mut big = Vec::new();
+    // big[m] = exp(−((x0 − GRID_HALF + m) − c)²/w²), m = x + nt − 1 − ti.
+    gauss(x0 - GRID_HALF, len + nt - 1, c, w, &mut big);
+    big.reverse();
+    big.resize(len + LANES, 0.0);
+    big
+}
+
+fn lanes(v: &[f32], s: usize) -> &[f32; LANES] {
+    const ZERO: [f32; LANES] = [0.0; LANES];
+    v.get(s..s + LANES)
+        .and_then(|sl| sl.try_into().ok())
+        .unwrap_or(&ZERO)
+}
+
+/// Σ g_t² over the window for each trial t.
+fn trial_mode_power(rev: &[f32], len: usize, nt: usize) -> Vec<f64> {
+    (0..nt)
+        .map(|t| {
+            (0..len)
+                .map(|x| (rev[len - 1 - x + t] as f64).powi(2))
+                .sum()
+        })
+        .collect()
 }
 
 /// One frame's coupling figures.

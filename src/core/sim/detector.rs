@@ -100,10 +100,19 @@ impl Detector {
         }
         let bias = p.bias as f32;
         let rn = p.read_noise as f32;
+        let sat = p.saturation as f32;
         if rn > 0.0 {
-            for v in image.iter_mut() {
-                let z: f32 = StandardNormal.sample(rng);
-                *v += bias + rn * z;
+            // Four table normals per 64-bit draw.
+            let table = normal_table();
+            let mut it = image.iter_mut();
+            'outer: loop {
+                let mut bits = rng.next_u64();
+                for _ in 0..4 {
+                    let Some(v) = it.next() else { break 'outer };
+                    let z = table[(bits & 0xffff) as usize];
+                    bits >>= 16;
+                    *v += bias + rn * z;
+                }
             }
         } else {
             image.mapv_inplace(|v| v + bias);
@@ -113,8 +122,68 @@ impl Detector {
                 *v += h.value;
             }
         }
-        let sat = p.saturation as f32;
         image.mapv_inplace(|v| v.clamp(0.0, sat));
+    }
+}
+
+/// Standard normal deviates at the 2^16 equiprobable midpoints
+/// Φ⁻¹((k + ½)/2^16): a 16-bit uniform index gives a normal deviate whose
+/// distribution matches the Gaussian to 1/2^16 in probability (tails are cut
+/// at ±4.3σ). Cheap enough for a read-noise value on every pixel.
+fn normal_table() -> &'static [f32] {
+    static TABLE: std::sync::OnceLock<Vec<f32>> = std::sync::OnceLock::new();
+    TABLE.get_or_init(|| {
+        let m = 1usize << 16;
+        (0..m)
+            .map(|k| inverse_normal_cdf((k as f64 + 0.5) / m as f64) as f32)
+            .collect()
+    })
+}
+
+/// Φ⁻¹(p) for 0 < p < 1: Acklam's rational approximation (relative error
+/// ≤ 1.2e-9).
+pub fn inverse_normal_cdf(p: f64) -> f64 {
+    const A: [f64; 6] = [
+        -3.969683028665376e+01,
+        2.209460984245205e+02,
+        -2.759285104469687e+02,
+        1.383_577_518_672_69e2,
+        -3.066479806614716e+01,
+        2.506628277459239e+00,
+    ];
+    const B: [f64; 5] = [
+        -5.447609879822406e+01,
+        1.615858368580409e+02,
+        -1.556989798598866e+02,
+        6.680131188771972e+01,
+        -1.328068155288572e+01,
+    ];
+    const C: [f64; 6] = [
+        -7.784894002430293e-03,
+        -3.223964580411365e-01,
+        -2.400758277161838e+00,
+        -2.549732539343734e+00,
+        4.374664141464968e+00,
+        2.938163982698783e+00,
+    ];
+    const D: [f64; 4] = [
+        7.784695709041462e-03,
+        3.224671290700398e-01,
+        2.445134137142996e+00,
+        3.754408661907416e+00,
+    ];
+    let lo = 0.02425;
+    if p <= lo {
+        let q = (-2.0 * p.ln()).sqrt();
+        (((((C[0] * q + C[1]) * q + C[2]) * q + C[3]) * q + C[4]) * q + C[5])
+            / ((((D[0] * q + D[1]) * q + D[2]) * q + D[3]) * q + 1.0)
+    } else if p < 1.0 - lo {
+        let q = p - 0.5;
+        let r = q * q;
+        (((((A[0] * r + A[1]) * r + A[2]) * r + A[3]) * r + A[4]) * r + A[5]) * q
+            / (((((B[0] * r + B[1]) * r + B[2]) * r + B[3]) * r + B[4]) * r + 1.0)
+    } else {
+        -inverse_normal_cdf(1.0 - p)
     }
 }
 

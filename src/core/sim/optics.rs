@@ -9,9 +9,9 @@
 //! field is real at its peak for an unaberrated pupil (no residual phase
 //! ramp, which would spoil the overlap with the fiber mode).
 //!
-//! Speed: the pupil occupies only ~41 of 256 rows, and the FFT of a zero
-//! row is zero, so the row pass transforms only those rows; the column pass
-//! is full. Plans and buffers are made once.
+//! Speed: the pupil occupies only ~41 of 256 rows and columns, and the FFT
+//! of a zero column is zero, so the first pass transforms only those
+//! columns; the second pass is full. Plans and buffers are made once.
 
 use crate::core::frame::Point;
 use ndarray::{Array2, ArrayView2};
@@ -140,14 +140,24 @@ pub fn remove_tilt(pupil: &Pupil, phase: &mut Array2<f32>, gain: f64) {
 
 /// Single-precision focal-field engine for one pupil, with plans and
 /// buffers made once.
+///
+/// The pupil is non-zero only in a `side × side` box, so the first pass
+/// transforms just its `side` columns (along y) and the second pass all n
+/// rows (along x), writing row-major output with no transpose. Placing each
+/// sample at its pupil coordinate modulo n (rather than at its grid index)
+/// removes the phase ramp of a pupil centred at n/2.
 pub struct PsfEngine {
     pupil: Pupil,
     fft: Arc<dyn Fft<f32>>,
     scratch: Vec<Complex32>,
-    rows: Vec<Complex32>,
+    /// First pass: `side` columns of length n, column-major.
     cols: Vec<Complex32>,
+    /// Second pass: the n × n field, row-major.
+    rows: Vec<Complex32>,
     tx: Vec<Complex32>,
     ty: Vec<Complex32>,
+    /// Wrapped grid index of each box row/column: (box0 + i − n/2) mod n.
+    wrap: Vec<usize>,
 }
 
 impl PsfEngine {
@@ -155,12 +165,16 @@ impl PsfEngine {
         let n = pupil.n;
         let fft = FftPlanner::<f32>::new().plan_fft_forward(n);
         let side = pupil.side();
+        let wrap = (0..side)
+            .map(|i| (pupil.box0 + i + n - n / 2) % n)
+            .collect();
         Self {
             scratch: vec![Complex32::new(0.0, 0.0); fft.get_inplace_scratch_len()],
-            rows: vec![Complex32::new(0.0, 0.0); side * n],
-            cols: vec![Complex32::new(0.0, 0.0); n * n],
+            cols: vec![Complex32::new(0.0, 0.0); side * n],
+            rows: vec![Complex32::new(0.0, 0.0); n * n],
             tx: vec![Complex32::new(0.0, 0.0); side],
             ty: vec![Complex32::new(0.0, 0.0); side],
+            wrap,
             fft,
             pupil,
         }
@@ -175,10 +189,10 @@ impl PsfEngine {
         self.pupil.n
     }
 
-    /// Compute the field of a star of `flux` at grid position `pos` through
-    /// the pupil phase `phase` (box-sized, radians) and call `sink(ky, kx,
-    /// E)` for every grid sample. Σ|E|² = flux.
-    fn compute(&mut self, phase: ArrayView2<f32>, pos: Point, flux: f64) {
+    /// The field of a star of `flux` at grid position `pos` through the
+    /// pupil phase `phase` (box-sized, radians) into `out` (n·n, row-major
+    /// `[ky·n + kx]`). Σ|E|² = flux.
+    fn compute(&mut self, phase: ArrayView2<f32>, pos: Point, flux: f64, out: &mut [Complex32]) {
         let n = self.pupil.n;
         let side = self.pupil.side();
         let k = 2.0 * PI / n as f64;
@@ -188,32 +202,30 @@ impl PsfEngine {
             self.ty[i] = Complex32::from_polar(1.0, (k * v * pos.y) as f32);
         }
         let norm = (flux / ((n * n) as f64 * self.pupil.area())).sqrt() as f32;
-        let b0 = self.pupil.box0;
-        for j in 0..side {
-            let row = &mut self.rows[j * n..(j + 1) * n];
-            row.fill(Complex32::new(0.0, 0.0));
-            let tyj = self.ty[j] * norm;
-            for i in 0..side {
+        let zero = Complex32::new(0.0, 0.0);
+        // Pass 1: the pupil's columns, transformed along y.
+        for i in 0..side {
+            let col = &mut self.cols[i * n..(i + 1) * n];
+            col.fill(zero);
+            let txi = self.tx[i] * norm;
+            for j in 0..side {
                 let a = self.pupil.amp[[j, i]];
                 if a != 0.0 {
                     let e = Complex32::from_polar(a, phase[[j, i]]);
-                    row[b0 + i] = e * self.tx[i] * tyj;
+                    col[self.wrap[j]] = e * txi * self.ty[j];
                 }
             }
         }
         self.fft
-            .process_with_scratch(&mut self.rows, &mut self.scratch);
-        // Transpose the non-zero rows into columns; the rest stays zero.
-        self.cols.fill(Complex32::new(0.0, 0.0));
-        for j in 0..side {
-            let y = b0 + j;
-            let row = &self.rows[j * n..(j + 1) * n];
-            for (kx, &v) in row.iter().enumerate() {
-                self.cols[kx * n + y] = v;
+            .process_with_scratch(&mut self.cols, &mut self.scratch);
+        // Pass 2: every row, transformed along x, straight into `out`.
+        for (ky, row) in out.chunks_exact_mut(n).enumerate() {
+            row.fill(zero);
+            for i in 0..side {
+                row[self.wrap[i]] = self.cols[i * n + ky];
             }
         }
-        self.fft
-            .process_with_scratch(&mut self.cols, &mut self.scratch);
+        self.fft.process_with_scratch(out, &mut self.scratch);
     }
 
     /// The field on the full n × n grid into `field` (`[[ky, kx]]`) and its
@@ -224,20 +236,23 @@ impl PsfEngine {
         pos: Point,
         flux: f64,
         field: &mut Array2<Complex32>,
-        mut image: Option<&mut Array2<f32>>,
+        image: Option<&mut Array2<f32>>,
     ) {
-        self.compute(phase, pos, flux);
         let n = self.pupil.n;
-        // (−1)^(kx+ky) undoes the phase ramp of a pupil centred at n/2.
-        for kx in 0..n {
-            let col = &self.cols[kx * n..(kx + 1) * n];
-            for (ky, &v) in col.iter().enumerate() {
-                let e = if (kx + ky) % 2 == 0 { v } else { -v };
-                field[[ky, kx]] = e;
-                if let Some(img) = image.as_deref_mut() {
-                    img[[ky, kx]] += e.norm_sqr();
+        assert_eq!(field.dim(), (n, n), "field buffer must be n × n");
+        match field.as_slice_mut() {
+            Some(out) => self.compute(phase, pos, flux, out),
+            None => {
+                let mut buf = std::mem::take(&mut self.rows);
+                self.compute(phase, pos, flux, &mut buf);
+                for (d, s) in field.iter_mut().zip(&buf) {
+                    *d = *s;
                 }
+                self.rows = buf;
             }
+        }
+        if let Some(img) = image {
+            img.zip_mut_with(field, |i, e| *i += e.norm_sqr());
         }
     }
 
@@ -249,14 +264,12 @@ impl PsfEngine {
         flux: f64,
         out: &mut Array2<f32>,
     ) {
-        self.compute(phase, pos, flux);
-        let n = self.pupil.n;
-        for kx in 0..n {
-            let col = &self.cols[kx * n..(kx + 1) * n];
-            for (ky, &v) in col.iter().enumerate() {
-                out[[ky, kx]] = v.norm_sqr();
-            }
+        let mut buf = std::mem::take(&mut self.rows);
+        self.compute(phase, pos, flux, &mut buf);
+        for (d, s) in out.iter_mut().zip(&buf) {
+            *d = s.norm_sqr();
         }
+        self.rows = buf;
     }
 }
 

@@ -64,8 +64,9 @@ impl Default for Turbulence {
 }
 
 /// D/r0′ of the default AO model (see `ao`): normalized on-axis intensity
-/// ≈ 0.5 at D/r0 = 11 with the default screens.
-pub const DEFAULT_D_OVER_R0_AO: f64 = 1.0;
+/// ≈ 0.5 at D/r0 = 11 with the default screens (tilt included; with the
+/// tilt removed the same 0.5 needs D/r0′ ≈ 2.9).
+pub const DEFAULT_D_OVER_R0_AO: f64 = 1.4;
 
 /// The target star.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
