@@ -22,7 +22,7 @@ use rand_chacha::ChaCha8Rng;
 
 /// Seeds of the independent random streams, derived from the run seed.
 const SCREEN_STREAM: u64 = 0x5343_5245_454e;
-const NOISE_STREAM: u64 = 0x4e4f_4953_45;
+const NOISE_STREAM: u64 = 0x004e_4f49_5345;
 
 /// Three static reference-fiber spots.
 struct RefSpots {
@@ -67,6 +67,7 @@ impl RefSpots {
                     0.0
                 };
                 ph.mapv_inplace(|v| v * k as f32);
+                centre_spot(&pupil, &mut ph);
                 ph
             })
             .collect();
@@ -106,6 +107,39 @@ impl RefSpots {
                     image[[y as usize, x as usize]] += v;
                 }
             }
+        }
+    }
+}
+
+/// Re-point a static aberration so the spot's intensity centroid (not just
+/// its least-squares tilt, which coma biases) sits on the fiber position:
+/// a few rounds of measuring the centroid within ±2 λ/D (core and first
+/// ring, what a blob centroid sees) and removing it as a tilt.
+fn centre_spot(pupil: &Pupil, phase: &mut Array2<f32>) {
+    let g = pupil.n;
+    let c = (g / 2) as f64;
+    let half = (2.0 * g as f64 / pupil.diameter).round() as i64;
+    let mut eng = PsfEngine::new(pupil.clone());
+    let mut img = Array2::<f32>::zeros((g, g));
+    let k = 2.0 * std::f64::consts::PI / g as f64;
+    for _ in 0..4 {
+        eng.intensity(phase.view(), Point::new(c, c), 1.0, &mut img);
+        let (mut sx, mut sy, mut s) = (0.0f64, 0.0f64, 0.0f64);
+        for ((y, x), &v) in img.indexed_iter() {
+            let (dx, dy) = (x as f64 - c, y as f64 - c);
+            if dx.abs() as i64 <= half && dy.abs() as i64 <= half {
+                sx += v as f64 * dx;
+                sy += v as f64 * dy;
+                s += v as f64;
+            }
+        }
+        if s <= 0.0 {
+            return;
+        }
+        let (ex, ey) = (sx / s, sy / s);
+        for ((j, i), p) in phase.indexed_iter_mut() {
+            let (u, v) = pupil.coords(i, j);
+            *p -= (k * (u * ex + v * ey)) as f32;
         }
     }
 }
