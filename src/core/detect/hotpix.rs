@@ -25,7 +25,7 @@
 //! in every later frame, even when the per-frame test misses it.
 //!
 //! The noise σ is the robust (MAD) spread of horizontal pixel differences
-//! over every fourth row, divided by √2; stars and hot pixels barely move a
+//! over every eighth row, divided by √2; stars and hot pixels barely move a
 //! median.
 
 use std::collections::{BTreeSet, HashMap};
@@ -133,9 +133,16 @@ impl Padded {
         let mut data = Vec::with_capacity(w * (ny + 2 * PAD));
         for yy in 0..ny + 2 * PAD {
             let y = mirror(yy as isize - PAD as isize, ny);
-            for xx in 0..w {
-                let x = mirror(xx as isize - PAD as isize, nx);
-                data.push(image[[y, x]]);
+            let row = image.row(y);
+            for xx in 0..PAD {
+                data.push(row[mirror(xx as isize - PAD as isize, nx)]);
+            }
+            match row.as_slice() {
+                Some(s) => data.extend_from_slice(s),
+                None => data.extend(row.iter().copied()),
+            }
+            for xx in nx + PAD..w {
+                data.push(row[mirror(xx as isize - PAD as isize, nx)]);
             }
         }
         Self { w, data }
@@ -182,7 +189,7 @@ impl Padded {
 pub fn noise_sigma(image: &Image) -> f64 {
     let (ny, nx) = image.dim();
     let mut d = Vec::with_capacity((ny / 4 + 1) * nx);
-    for y in (0..ny).step_by(4) {
+    for y in (0..ny).step_by(8) {
         let row = image.row(y);
         for x in 1..nx {
             let v = row[x] - row[x - 1];
@@ -202,6 +209,11 @@ fn is_hot(p: &Padded, x: usize, y: usize, sigma: f64, prm: &HotPixelParams) -> b
     }
     let mut nb = p.neighbours(x, y);
     if nb.iter().any(|&n| n >= v || n.is_nan()) {
+        return false;
+    }
+    // med8 ≥ min8, so v − min8 > kσ is necessary: a cheap reject for noise.
+    let min8 = nb.iter().copied().fold(f32::INFINITY, f32::min) as f64;
+    if v as f64 - min8 <= prm.k_sigma * sigma {
         return false;
     }
     let med8 = median(&mut nb).unwrap_or(v as f64);

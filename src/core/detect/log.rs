@@ -262,8 +262,6 @@ struct Scratch {
     /// stores them).
     v0: Vec<f32>,
     v2: Vec<f32>,
-    acc0: Vec<f64>,
-    acc2: Vec<f64>,
     pad0: Vec<f64>,
     pad2: Vec<f64>,
 }
@@ -273,8 +271,6 @@ impl Scratch {
         Self {
             v0: vec![0.0; nx * ny],
             v2: vec![0.0; nx * ny],
-            acc0: vec![0.0; nx],
-            acc2: vec![0.0; nx],
             pad0: Vec::new(),
             pad2: Vec::new(),
         }
@@ -300,60 +296,83 @@ fn scale_plane(img: &[f32], nx: usize, ny: usize, sigma: f32, s: &mut Scratch) -
     for y in 0..ny {
         let row0 = &s.v0[y * nx..(y + 1) * nx];
         let row2 = &s.v2[y * nx..(y + 1) * nx];
-        for (j, (p0, p2)) in s.pad0.iter_mut().zip(s.pad2.iter_mut()).enumerate() {
-            let src = reflect(j as isize - r as isize, nx);
-            *p0 = row0[src] as f64;
-            *p2 = row2[src] as f64;
+        for (p0, &v) in s.pad0[r..r + nx].iter_mut().zip(row0) {
+            *p0 = v as f64;
         }
-        simd::horizontal_row(
-            &s.pad2,
-            &s.pad0,
-            &k,
-            &mut s.acc0,
-            &mut s.acc2,
-            s2,
-            &mut out[y * nx..(y + 1) * nx],
-        );
+        for (p2, &v) in s.pad2[r..r + nx].iter_mut().zip(row2) {
+            *p2 = v as f64;
+        }
+        for j in (0..r).chain(r + nx..nx + 2 * r) {
+            let src = reflect(j as isize - r as isize, nx);
+            s.pad0[j] = row0[src] as f64;
+            s.pad2[j] = row2[src] as f64;
+        }
+        simd::horizontal_row(&s.pad2, &s.pad0, &k, s2, &mut out[y * nx..(y + 1) * nx]);
     }
     out
 }
 
 /// The inner loops, written once and compiled for the baseline and (on
-/// x86-64) AVX2. No fused multiply-add anywhere: the results must round
-/// exactly like scipy's.
+/// x86-64) AVX2 and AVX-512. Columns are processed in blocks of `L` whose
+/// accumulators stay in registers over all the taps; the leftover columns
+/// run the same operations one at a time. No fused multiply-add anywhere:
+/// the results must round exactly like scipy's.
 mod simd {
     use super::{Kernels, Scratch, reflect};
+
+    /// Columns per register block.
+    const L: usize = 16;
 
     #[inline(always)]
     fn vertical_body(img: &[f32], nx: usize, ny: usize, k: &Kernels, s: &mut Scratch) {
         let r = k.r;
+        let (w00, w20) = (k.g0[0], k.g2[0]);
+        // Row offsets of the taps (outermost first), per output row.
+        let mut taps: Vec<(usize, usize, f64, f64)> = Vec::with_capacity(r);
         for y in 0..ny {
-            let row = &img[y * nx..(y + 1) * nx];
-            let (w00, w20) = (k.g0[0], k.g2[0]);
-            for ((a0, a2), &v) in s.acc0.iter_mut().zip(s.acc2.iter_mut()).zip(row) {
-                *a0 = v as f64 * w00;
-                *a2 = v as f64 * w20;
-            }
+            taps.clear();
             for j in (1..=r).rev() {
                 let ya = reflect(y as isize - j as isize, ny);
                 let yb = reflect(y as isize + j as isize, ny);
-                let a = &img[ya * nx..(ya + 1) * nx];
-                let b = &img[yb * nx..(yb + 1) * nx];
-                let (c0, c2) = (k.g0[j], k.g2[j]);
-                for (((a0, a2), &va), &vb) in s.acc0.iter_mut().zip(s.acc2.iter_mut()).zip(a).zip(b)
-                {
-                    let sum = va as f64 + vb as f64;
-                    *a0 += sum * c0;
-                    *a2 += sum * c2;
-                }
+                taps.push((ya * nx, yb * nx, k.g0[j], k.g2[j]));
             }
+            let row = &img[y * nx..(y + 1) * nx];
             let o0 = &mut s.v0[y * nx..(y + 1) * nx];
-            for (o, a) in o0.iter_mut().zip(&s.acc0) {
-                *o = *a as f32;
-            }
             let o2 = &mut s.v2[y * nx..(y + 1) * nx];
-            for (o, a) in o2.iter_mut().zip(&s.acc2) {
-                *o = *a as f32;
+            let mut x = 0;
+            while x + L <= nx {
+                let mut a0 = [0.0f64; L];
+                let mut a2 = [0.0f64; L];
+                let c = &row[x..x + L];
+                for l in 0..L {
+                    a0[l] = c[l] as f64 * w00;
+                    a2[l] = c[l] as f64 * w20;
+                }
+                for &(oa, ob, c0, c2) in &taps {
+                    let pa = &img[oa + x..oa + x + L];
+                    let pb = &img[ob + x..ob + x + L];
+                    for l in 0..L {
+                        let sum = pa[l] as f64 + pb[l] as f64;
+                        a0[l] += sum * c0;
+                        a2[l] += sum * c2;
+                    }
+                }
+                for l in 0..L {
+                    o0[x + l] = a0[l] as f32;
+                    o2[x + l] = a2[l] as f32;
+                }
+                x += L;
+            }
+            for x in x..nx {
+                let mut a0 = row[x] as f64 * w00;
+                let mut a2 = row[x] as f64 * w20;
+                for &(oa, ob, c0, c2) in &taps {
+                    let sum = img[oa + x] as f64 + img[ob + x] as f64;
+                    a0 += sum * c0;
+                    a2 += sum * c2;
+                }
+                o0[x] = a0 as f32;
+                o2[x] = a2 as f32;
             }
         }
     }
@@ -362,39 +381,46 @@ mod simd {
     /// B = g2 along the row of the order-0 vertical pass, then
     /// `(−(A + B))·σ²` in float32.
     #[inline(always)]
-    #[allow(clippy::too_many_arguments)]
-    fn horizontal_body(
-        pad_a: &[f64],
-        pad_b: &[f64],
-        k: &Kernels,
-        acc_a: &mut [f64],
-        acc_b: &mut [f64],
-        s2: f32,
-        out: &mut [f32],
-    ) {
+    fn horizontal_body(pad_a: &[f64], pad_b: &[f64], k: &Kernels, s2: f32, out: &mut [f32]) {
         let r = k.r;
         let nx = out.len();
         let (wa0, wb0) = (k.g0[0], k.g2[0]);
-        for (x, (aa, ab)) in acc_a.iter_mut().zip(acc_b.iter_mut()).enumerate() {
-            *aa = pad_a[x + r] * wa0;
-            *ab = pad_b[x + r] * wb0;
-        }
-        for j in (1..=r).rev() {
-            let (ca, cb) = (k.g0[j], k.g2[j]);
-            let la = &pad_a[r - j..r - j + nx];
-            let ra = &pad_a[r + j..r + j + nx];
-            for ((acc, &l), &rr) in acc_a.iter_mut().zip(la).zip(ra) {
-                *acc += (l + rr) * ca;
+        let mut x = 0;
+        while x + L <= nx {
+            let mut aa = [0.0f64; L];
+            let mut ab = [0.0f64; L];
+            let ca = &pad_a[x + r..x + r + L];
+            let cb = &pad_b[x + r..x + r + L];
+            for l in 0..L {
+                aa[l] = ca[l] * wa0;
+                ab[l] = cb[l] * wb0;
             }
-            let lb = &pad_b[r - j..r - j + nx];
-            let rb = &pad_b[r + j..r + j + nx];
-            for ((acc, &l), &rr) in acc_b.iter_mut().zip(lb).zip(rb) {
-                *acc += (l + rr) * cb;
+            for j in (1..=r).rev() {
+                let (wa, wb) = (k.g0[j], k.g2[j]);
+                let la = &pad_a[x + r - j..x + r - j + L];
+                let ra = &pad_a[x + r + j..x + r + j + L];
+                let lb = &pad_b[x + r - j..x + r - j + L];
+                let rb = &pad_b[x + r + j..x + r + j + L];
+                for l in 0..L {
+                    aa[l] += (la[l] + ra[l]) * wa;
+                    ab[l] += (lb[l] + rb[l]) * wb;
+                }
             }
+            for l in 0..L {
+                let lap = aa[l] as f32 + ab[l] as f32;
+                out[x + l] = -lap * s2;
+            }
+            x += L;
         }
-        for ((o, &a), &b) in out.iter_mut().zip(acc_a.iter()).zip(acc_b.iter()) {
-            let lap = a as f32 + b as f32;
-            *o = -lap * s2;
+        for x in x..nx {
+            let mut aa = pad_a[x + r] * wa0;
+            let mut ab = pad_b[x + r] * wb0;
+            for j in (1..=r).rev() {
+                aa += (pad_a[x + r - j] + pad_a[x + r + j]) * k.g0[j];
+                ab += (pad_b[x + r - j] + pad_b[x + r + j]) * k.g2[j];
+            }
+            let lap = aa as f32 + ab as f32;
+            out[x] = -lap * s2;
         }
     }
 
@@ -406,49 +432,72 @@ mod simd {
 
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2")]
-    #[allow(clippy::too_many_arguments)]
-    fn horizontal_avx2(
-        pad_a: &[f64],
-        pad_b: &[f64],
-        k: &Kernels,
-        acc_a: &mut [f64],
-        acc_b: &mut [f64],
-        s2: f32,
-        out: &mut [f32],
-    ) {
-        horizontal_body(pad_a, pad_b, k, acc_a, acc_b, s2, out)
+    fn horizontal_avx2(pad_a: &[f64], pad_b: &[f64], k: &Kernels, s2: f32, out: &mut [f32]) {
+        horizontal_body(pad_a, pad_b, k, s2, out)
     }
 
     #[cfg(target_arch = "x86_64")]
-    fn has_avx2() -> bool {
-        std::is_x86_feature_detected!("avx2")
+    #[target_feature(enable = "avx512f")]
+    fn vertical_avx512(img: &[f32], nx: usize, ny: usize, k: &Kernels, s: &mut Scratch) {
+        vertical_body(img, nx, ny, k, s)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512f")]
+    fn horizontal_avx512(pad_a: &[f64], pad_b: &[f64], k: &Kernels, s2: f32, out: &mut [f32]) {
+        horizontal_body(pad_a, pad_b, k, s2, out)
+    }
+
+    /// Which compiled variant the CPU can run.
+    #[derive(Clone, Copy, PartialEq)]
+    enum Isa {
+        Base,
+        #[cfg(target_arch = "x86_64")]
+        Avx2,
+        #[cfg(target_arch = "x86_64")]
+        Avx512,
+    }
+
+    fn isa() -> Isa {
+        #[cfg(target_arch = "x86_64")]
+        {
+            if std::is_x86_feature_detected!("avx512f") {
+                return Isa::Avx512;
+            }
+            if std::is_x86_feature_detected!("avx2") {
+                return Isa::Avx2;
+            }
+        }
+        Isa::Base
     }
 
     pub(super) fn vertical(img: &[f32], nx: usize, ny: usize, k: &Kernels, s: &mut Scratch) {
-        #[cfg(target_arch = "x86_64")]
-        if has_avx2() {
-            // SAFETY: the CPU supports AVX2 (checked above); the function
-            // is plain safe Rust compiled with that feature enabled.
-            return unsafe { vertical_avx2(img, nx, ny, k, s) };
+        match isa() {
+            // SAFETY: the CPU supports the feature (checked by `isa`); the
+            // functions are plain safe Rust compiled with it enabled.
+            #[cfg(target_arch = "x86_64")]
+            Isa::Avx512 => unsafe { vertical_avx512(img, nx, ny, k, s) },
+            #[cfg(target_arch = "x86_64")]
+            Isa::Avx2 => unsafe { vertical_avx2(img, nx, ny, k, s) },
+            Isa::Base => vertical_body(img, nx, ny, k, s),
         }
-        vertical_body(img, nx, ny, k, s)
     }
 
     pub(super) fn horizontal_row(
         pad_a: &[f64],
         pad_b: &[f64],
         k: &Kernels,
-        acc_a: &mut [f64],
-        acc_b: &mut [f64],
         s2: f32,
         out: &mut [f32],
     ) {
-        #[cfg(target_arch = "x86_64")]
-        if has_avx2() {
+        match isa() {
             // SAFETY: as in `vertical`.
-            return unsafe { horizontal_avx2(pad_a, pad_b, k, acc_a, acc_b, s2, out) };
+            #[cfg(target_arch = "x86_64")]
+            Isa::Avx512 => unsafe { horizontal_avx512(pad_a, pad_b, k, s2, out) },
+            #[cfg(target_arch = "x86_64")]
+            Isa::Avx2 => unsafe { horizontal_avx2(pad_a, pad_b, k, s2, out) },
+            Isa::Base => horizontal_body(pad_a, pad_b, k, s2, out),
         }
-        horizontal_body(pad_a, pad_b, k, acc_a, acc_b, s2, out)
     }
 }
 
@@ -597,6 +646,11 @@ fn local_maxima(
         let s_hi = (s + 1).min(ns - 1);
         for y in 0..ny {
             let row = &plane[y * nx..(y + 1) * nx];
+            // Most rows hold nothing above the threshold: a branch-free scan
+            // (vectorised) skips them.
+            if !row.iter().fold(false, |a, &v| a | (v > thr)) {
+                continue;
+            }
             let y_lo = y.saturating_sub(1);
             let y_hi = (y + 1).min(ny - 1);
             for (x, &v) in row.iter().enumerate() {
