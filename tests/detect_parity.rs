@@ -91,3 +91,101 @@ fn blob_log_equals_skimage_on_generated_cases() {
     // than the image, overlap 0 and 1, exact ties, a constant image.
     assert_eq!(check_reference("blob_log_extra.json"), 9);
 }
+
+#[test]
+fn malformed_parameters_are_refused_with_a_message_naming_them() {
+    let img = ndarray::Array2::<f32>::zeros((8, 8));
+    let base = LogParams::default();
+    let cases: Vec<(LogParams, &str)> = vec![
+        (
+            LogParams {
+                min_sigma: 6.0,
+                max_sigma: 1.0,
+                ..base.clone()
+            },
+            "invalid detection parameter min_sigma = 6: must not exceed max_sigma (1)",
+        ),
+        (
+            LogParams {
+                num_sigma: 0,
+                ..base.clone()
+            },
+            "invalid detection parameter num_sigma = 0: expected at least 1 scale",
+        ),
+        (
+            LogParams {
+                threshold: f64::NAN,
+                ..base.clone()
+            },
+            "invalid detection parameter threshold = NaN: expected a finite value ≥ 0",
+        ),
+        (
+            LogParams {
+                threshold: -1.5,
+                ..base.clone()
+            },
+            "invalid detection parameter threshold = -1.5: expected a finite value ≥ 0",
+        ),
+        (
+            LogParams {
+                overlap: 1.2,
+                ..base.clone()
+            },
+            "invalid detection parameter overlap = 1.2: expected a fraction in [0, 1]",
+        ),
+        (
+            LogParams {
+                overlap: -0.1,
+                ..base.clone()
+            },
+            "invalid detection parameter overlap = -0.1: expected a fraction in [0, 1]",
+        ),
+        (
+            LogParams {
+                min_sigma: 0.0,
+                ..base.clone()
+            },
+            "invalid detection parameter min_sigma = 0: expected a finite σ > 0 pixels",
+        ),
+        (
+            LogParams {
+                max_sigma: -2.0,
+                min_sigma: -3.0,
+                ..base.clone()
+            },
+            "invalid detection parameter min_sigma = -3: expected a finite σ > 0 pixels",
+        ),
+        (
+            LogParams {
+                threshold_rel: Some(2.0),
+                ..base.clone()
+            },
+            "invalid detection parameter threshold_rel = 2: expected a fraction in [0, 1]",
+        ),
+    ];
+    for (p, msg) in cases {
+        let err = blob_log(&img, &p).unwrap_err();
+        assert_eq!(err.to_string(), msg);
+    }
+}
+
+#[test]
+fn bad_images_are_refused_with_the_pixel_named() {
+    let mut img = ndarray::Array2::<f32>::zeros((8, 8));
+    img[[3, 5]] = f32::NAN;
+    let err = blob_log(&img, &LogParams::default()).unwrap_err();
+    assert_eq!(
+        err.to_string(),
+        "pixel (x=5, y=3) is NaN: detection needs finite pixel values"
+    );
+    let empty = ndarray::Array2::<f32>::zeros((0, 4));
+    let err = blob_log(&empty, &LogParams::default()).unwrap_err();
+    assert_eq!(
+        err.to_string(),
+        "image is 0×4 pixels: detection needs at least one pixel"
+    );
+    // The hot-pixel corrector repairs NaN pixels, after which detection runs.
+    let mut hot = smfcouple::core::detect::HotPixels::new(Default::default()).unwrap();
+    let det = smfcouple::core::detect::detect(&img, &LogParams::default(), Some(&mut hot)).unwrap();
+    assert_eq!(det.hot_pixels, vec![(5, 3)]);
+}
