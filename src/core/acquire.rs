@@ -72,8 +72,13 @@ pub struct AcquireConfig {
     pub threshold_step: f64,
     /// Step of the minimum and maximum σ per key press, pixels.
     pub sigma_step: f64,
-    /// Weight of the newest centroid in the exponential filter (0..1].
+    /// Weight of the newest centroid in the exponential filter (0..1] while
+    /// the operator selects and the references are identified: a stable
+    /// position, averaged over the tilt jitter.
     pub centroid_alpha: f64,
+    /// The same weight once the loop is closed: a lighter filter lets the
+    /// stage follow the slow image wander it is able to correct.
+    pub loop_alpha: f64,
     /// Largest frame-to-frame jump of the target, pixels.
     pub target_window: f64,
     /// Frames averaged before and after switching the references on.
@@ -116,7 +121,8 @@ impl Default for AcquireConfig {
             hot_pixels: HotPixelParams::default(),
             threshold_step: 1.25,
             sigma_step: 0.25,
-            centroid_alpha: 0.3,
+            centroid_alpha: 0.2,
+            loop_alpha: 0.5,
             target_window: 8.0,
             ref_frames: 4,
             ref_settle_frames: 1,
@@ -323,6 +329,12 @@ impl Acquisition {
             cfg.centroid_alpha > 0.0 && cfg.centroid_alpha <= 1.0,
             "centroid_alpha",
             cfg.centroid_alpha,
+            "a weight in (0, 1]",
+        )?;
+        check(
+            cfg.loop_alpha > 0.0 && cfg.loop_alpha <= 1.0,
+            "loop_alpha",
+            cfg.loop_alpha,
             "a weight in (0, 1]",
         )?;
         check(
@@ -676,13 +688,23 @@ impl Acquisition {
                 })
                 .map(|(k, b)| (Some(k), b.centroid, b.brightness, b.radius))
         } else {
-            measure_near(image, t.filtered, self.cfg.track_window, t.radius)
-                .filter(|b| b.centroid.dist(t.filtered) <= window)
-                .map(|b| (None, b.centroid, b.brightness, b.radius))
+            measure_near(
+                image,
+                t.filtered,
+                self.cfg.track_window,
+                t.radius,
+                self.cfg.detect.threshold,
+            )
+            .filter(|b| b.centroid.dist(t.filtered) <= window)
+            .map(|b| (None, b.centroid, b.brightness, b.radius))
         };
         match found {
             Some((k, c, brightness, radius)) => {
-                let a = self.cfg.centroid_alpha;
+                let a = if use_candidates {
+                    self.cfg.centroid_alpha
+                } else {
+                    self.cfg.loop_alpha
+                };
                 t.filtered = t.filtered * (1.0 - a) + c * a;
                 t.raw = Some(c);
                 t.brightness = brightness;
@@ -760,7 +782,13 @@ impl Acquisition {
         let mut measured = [recs[0]; 3];
         let mut all = true;
         for i in 0..3 {
-            match measure_near(image, pos[i], self.cfg.track_window, recs[i].radius) {
+            match measure_near(
+                image,
+                pos[i],
+                self.cfg.track_window,
+                recs[i].radius,
+                self.cfg.detect.threshold,
+            ) {
                 Some(m) => {
                     measured[i] = SpotRecord {
                         position: m.centroid,
@@ -916,10 +944,18 @@ impl Acquisition {
     }
 }
 
-/// Re-measure one object of blob radius `radius` near `p`.
-fn measure_near(image: &Image, p: Point, half_window: usize, radius: f64) -> Option<Blob> {
+/// Re-measure one object of blob radius `radius` near `p`; nothing is found
+/// unless its LoG response clears the detection threshold.
+fn measure_near(
+    image: &Image,
+    p: Point,
+    half_window: usize,
+    radius: f64,
+    threshold: f64,
+) -> Option<Blob> {
     let roi = RoiParams {
         half_window,
+        min_response: threshold,
         ..RoiParams::default()
     };
     remeasure(image, &[(p, radius / std::f64::consts::SQRT_2)], &roi)

@@ -38,7 +38,7 @@ pub struct PiParams {
 impl Default for PiParams {
     fn default() -> Self {
         Self {
-            kp: 4.0,
+            kp: 16.0,
             ki: 1.0,
             max_speed: 60.0,
             deadband: 0.0,
@@ -285,8 +285,9 @@ mod tests {
 
     #[test]
     fn closed_loop_converges_and_integral_beats_friction() {
-        // A static target 35 px away, a stage that sticks below 2 px/s: the
-        // P term alone would stall ~2/kp = 0.5 px short; the integral closes it.
+        // A static target 35 px away, a stage that sticks below 2 px/s: with
+        // kp = 4/s the P term alone stalls ~2/kp = 0.5 px short; the integral
+        // closes it.
         let target = Point::new(150.0, 140.0);
         let params = StageParams {
             max_speed: 60.0,
@@ -294,7 +295,11 @@ mod tests {
             ..StageParams::default()
         };
         let mut stage = StageModel::new(params, Point::new(120.0, 122.0));
-        let mut pi = PiController::new(PiParams::default());
+        let gains = PiParams {
+            kp: 4.0,
+            ..PiParams::default()
+        };
+        let mut pi = PiController::new(gains.clone());
         for _ in 0..400 {
             let v = pi.update(target - stage.position(), 0.05);
             stage.set_velocity(v);
@@ -304,10 +309,7 @@ mod tests {
         assert!(err < 0.05, "final error {err}");
 
         let mut stage = StageModel::new(stage.params.clone(), Point::new(120.0, 122.0));
-        let mut p_only = PiController::new(PiParams {
-            ki: 0.0,
-            ..PiParams::default()
-        });
+        let mut p_only = PiController::new(PiParams { ki: 0.0, ..gains });
         for _ in 0..400 {
             let v = p_only.update(target - stage.position(), 0.05);
             stage.set_velocity(v);
