@@ -20,6 +20,7 @@ fn screen_variance_equals_discrete_psd_sum() {
         r0: 4.0,
         l0: 16.0,
         subharmonics: false,
+        highpass: 0.0,
     };
     let expect = discrete_psd_variance(&p);
     let mut rng = ChaCha8Rng::seed_from_u64(11);
@@ -46,6 +47,7 @@ fn structure_function_over_the_pupil_is_kolmogorov() {
         r0,
         l0: f64::INFINITY,
         subharmonics: true,
+        highpass: 0.0,
     };
     let pupil = Pupil::new(256, 6.3, 0.0);
     let side = pupil.side();
@@ -90,6 +92,7 @@ fn frozen_flow_translates_the_screen() {
         r0: 5.0,
         l0: 200.0,
         subharmonics: true,
+        highpass: 0.0,
     };
     let mut s = PhaseScreen::from_seed(p, 9);
     let mut a = Array2::<f32>::zeros((20, 20));
@@ -136,6 +139,7 @@ fn marechal_strehl_follows_exp_minus_variance() {
             r0: d / d_over_r0,
             l0: 10.0 * d,
             subharmonics: true,
+            highpass: 0.0,
         };
         let (mut s_sum, mut m_sum, mut var_sum) = (0.0, 0.0, 0.0);
         let k = 30;
@@ -389,4 +393,44 @@ fn fits_keys_describe_the_scene() {
         assert!(names.contains(&k), "{k}");
     }
     assert!(names.iter().all(|k| k.len() <= 8));
+}
+
+#[test]
+fn fourier_filter_ao_corrects_inside_the_control_radius() {
+    let p = ScreenParams {
+        n: 64,
+        r0: 4.0,
+        l0: 64.0,
+        subharmonics: true,
+        highpass: 8.0 / 64.0,
+    };
+    let expect = discrete_psd_variance(&p);
+    let mut rng = ChaCha8Rng::seed_from_u64(5);
+    let (mut s, mut cnt) = (0.0, 0.0);
+    for _ in 0..300 {
+        let (a, b) = fft_screen_pair(&p, &mut rng);
+        s += a.iter().chain(b.iter()).map(|v| v * v).sum::<f64>();
+        cnt += (a.len() + b.len()) as f64;
+    }
+    let ratio = s / cnt / expect;
+    println!("filtered screen variance ratio {ratio:.4}");
+    assert!((ratio - 1.0).abs() < 0.03);
+
+    // In the simulator: far better peaks than AO off (fitting error
+    // 0.23 (D/(N_act r0))^(5/3) ≈ 0.09 rad² for 20 actuators at D/r0 = 11).
+    let peak_of = |scene: Scene| {
+        let mut sim = Simulator::new(scene, 8).unwrap();
+        let peak = Pupil::new(256, 6.3, 0.0).peak_fraction() * sim.scene().star.flux;
+        (0..8)
+            .map(|_| sim.step().image.iter().cloned().fold(0.0f32, f32::max) as f64 / peak)
+            .sum::<f64>()
+            / 8.0
+    };
+    let mut off = quiet_scene();
+    off.turbulence.d_over_r0_ao = None;
+    let mut fourier = off.clone();
+    fourier.turbulence.fourier_actuators = Some(20.0);
+    let (p_off, p_ao) = (peak_of(off), peak_of(fourier));
+    println!("image max / DL peak: AO off {p_off:.3}, Fourier AO (20 actuators) {p_ao:.3}");
+    assert!(p_ao > 0.3 && p_ao > 4.0 * p_off);
 }

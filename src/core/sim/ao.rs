@@ -107,6 +107,7 @@ pub fn ao_experiment(
         r0: d / d_over_r0,
         l0: setup.l0_over_d * d,
         subharmonics: setup.subharmonics,
+        highpass: 0.0,
     };
     let c = (n / 2) as f64;
     let star = Point::new(c, c);

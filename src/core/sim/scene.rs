@@ -48,6 +48,10 @@ pub struct Turbulence {
     pub screen_size: usize,
     /// Add the low-order subharmonics to the FFT screen.
     pub subharmonics: bool,
+    /// Fourier-filter AO instead of r0 → r0′: actuators across the pupil;
+    /// spatial frequencies below N_act/(2D) are removed (keeps a realistic
+    /// halo). When set, `d_over_r0_ao` is not used.
+    pub fourier_actuators: Option<f64>,
 }
 
 impl Default for Turbulence {
@@ -59,6 +63,7 @@ impl Default for Turbulence {
             wind: Point::new(2.0, 1.3),
             screen_size: 512,
             subharmonics: true,
+            fourier_actuators: None,
         }
     }
 }
@@ -348,6 +353,17 @@ impl Scene {
             pos("turbulence.d_over_r0_ao", a)?;
         }
         pos("turbulence.l0_over_d", t.l0_over_d)?;
+        if let Some(n) = t.fourier_actuators
+            && !(n.is_finite() && n >= 1.0 && n <= self.pupil_diameter())
+        {
+            return Err(invalid(
+                "turbulence.fourier_actuators",
+                format!(
+                    "must be from 1 to the pupil diameter ({:.1} px), got {n}",
+                    self.pupil_diameter()
+                ),
+            ));
+        }
         finite("turbulence.wind", t.wind)?;
         if !t.screen_size.is_power_of_two()
             || (t.screen_size as f64) < self.pupil_diameter() + 2.0

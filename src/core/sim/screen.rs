@@ -40,6 +40,17 @@ pub struct ScreenParams {
     pub l0: f64,
     /// Add the three levels of 3×3 subharmonics.
     pub subharmonics: bool,
+    /// Fourier-filter AO: frequencies with |fx| and |fy| both below this
+    /// (cycles per pixel) are removed, as a DM of N_act actuators across D
+    /// corrects up to N_act/(2D). 0 = none.
+    pub highpass: f64,
+}
+
+impl ScreenParams {
+    /// Whether the grid frequency (fx, fy) survives the AO filter.
+    fn passes(&self, fx: f64, fy: f64) -> bool {
+        self.highpass <= 0.0 || fx.abs() >= self.highpass || fy.abs() >= self.highpass
+    }
 }
 
 /// The von Kármán phase PSD at spatial frequency `f` (cycles per pixel).
@@ -114,11 +125,13 @@ pub fn discrete_psd_variance(p: &ScreenParams) -> f64 {
             if kx == 0 && ky == 0 {
                 continue;
             }
-            let f = (signed(kx, n) * df).hypot(signed(ky, n) * df);
-            s += von_karman_psd(f, p.r0, p.l0) * df * df;
+            let (fx, fy) = (signed(kx, n) * df, signed(ky, n) * df);
+            if p.passes(fx, fy) {
+                s += von_karman_psd(fx.hypot(fy), p.r0, p.l0) * df * df;
+            }
         }
     }
-    if p.subharmonics {
+    if p.subharmonics && p.highpass <= 0.0 {
         s += subharmonic_modes(p).iter().map(|m| m.2 * m.2).sum::<f64>();
     }
     s
@@ -139,11 +152,11 @@ pub fn fft_screen_pair(p: &ScreenParams, rng: &mut impl Rng) -> (Array2<f64>, Ar
     for ky in 0..n {
         for kx in 0..n {
             let c = complex_normal(rng);
-            if kx == 0 && ky == 0 {
+            let (fx, fy) = (signed(kx, n) * df, signed(ky, n) * df);
+            if (kx == 0 && ky == 0) || !p.passes(fx, fy) {
                 continue;
             }
-            let f = (signed(kx, n) * df).hypot(signed(ky, n) * df);
-            buf[ky * n + kx] = c * (von_karman_psd(f, p.r0, p.l0).sqrt() * df);
+            buf[ky * n + kx] = c * (von_karman_psd(fx.hypot(fy), p.r0, p.l0).sqrt() * df);
         }
     }
     fft2_inplace(&mut buf, n);
@@ -187,7 +200,8 @@ impl PhaseScreen {
     /// A new screen drawn from `rng`.
     pub fn new(params: ScreenParams, rng: &mut impl Rng) -> Self {
         let (re, _im) = fft_screen_pair(&params, rng);
-        let subs = if params.subharmonics {
+        // Subharmonics lie below any AO cut-off, so the filter removes them.
+        let subs = if params.subharmonics && params.highpass <= 0.0 {
             subharmonic_modes(&params)
                 .into_iter()
                 .map(|(fx, fy, a)| (fx, fy, complex_normal(rng) * a))
@@ -309,6 +323,7 @@ mod tests {
             r0: 5.0,
             l0: 100.0,
             subharmonics: true,
+            highpass: 0.0,
         };
         let mut s = PhaseScreen::from_seed(p, 3);
         s.advance(10.3, -4.6);

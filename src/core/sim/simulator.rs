@@ -48,6 +48,7 @@ impl RefSpots {
                     r0: 1.0,
                     l0: g as f64,
                     subharmonics: false,
+                    highpass: 0.0,
                 };
                 let screen = PhaseScreen::from_seed(params, r.seed.wrapping_add(i));
                 let mut ph = Array2::zeros((side, side));
@@ -174,13 +175,16 @@ impl Simulator {
             n: t.screen_size,
             r0: d / t.d_over_r0,
             l0: t.l0_over_d * d,
-            subharmonics: t.subharmonics,
+            subharmonics: t.subharmonics && t.fourier_actuators.is_none(),
+            // Fourier-filter AO: the DM removes |fx|, |fy| < N_act/(2D).
+            highpass: t.fourier_actuators.map_or(0.0, |n| n / (2.0 * d)),
         };
         let screen = PhaseScreen::from_seed(params, seed ^ SCREEN_STREAM);
         // r0 → r0′: the phase scales as r0^(−5/6).
-        let ao_scale = t
-            .d_over_r0_ao
-            .map_or(1.0, |a| (a / t.d_over_r0).powf(5.0 / 6.0));
+        let ao_scale = match (t.fourier_actuators, t.d_over_r0_ao) {
+            (Some(_), _) | (None, None) => 1.0,
+            (None, Some(a)) => (a / t.d_over_r0).powf(5.0 / 6.0),
+        };
         let detector = Detector::new(scene.detector.clone(), n, n);
         let stage = StageModel::new(scene.stage.clone(), scene.fiber_start);
         Ok(Self {
