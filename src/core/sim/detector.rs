@@ -187,15 +187,29 @@ pub fn inverse_normal_cdf(p: f64) -> f64 {
     }
 }
 
-/// A Poisson deviate of mean `lambda` (0 for a non-positive mean); the
-/// normal approximation above 1e7 where the exact sampler is needless.
+/// A Poisson deviate of mean `lambda` (0 for a non-positive mean).
+/// Small means (most pixels: the halo) by inversion of the CDF with one
+/// uniform, moderate ones by `rand_distr`, and the normal approximation
+/// above 1e4 where its skewness (1/√λ ≤ 0.01) is negligible.
 fn poisson(lambda: f64, rng: &mut impl Rng) -> f64 {
     if lambda <= 0.0 || !lambda.is_finite() {
         return 0.0;
     }
-    if lambda > 1e7 {
+    if lambda < 30.0 {
+        let u: f64 = rng.random();
+        let mut p = (-lambda).exp();
+        let mut cdf = p;
+        let mut k = 0.0;
+        while u > cdf && k < 200.0 {
+            k += 1.0;
+            p *= lambda / k;
+            cdf += p;
+        }
+        return k;
+    }
+    if lambda > 1e4 {
         let z: f64 = StandardNormal.sample(rng);
-        return (lambda + lambda.sqrt() * z).max(0.0);
+        return (lambda + lambda.sqrt() * z).round().max(0.0);
     }
     match Poisson::new(lambda) {
         Ok(d) => d.sample(rng),
@@ -231,5 +245,18 @@ mod tests {
         }
         let d2 = Detector::new(d.params.clone(), 64, 64);
         assert_eq!(d2.hot_pixels(), d.hot_pixels());
+    }
+
+    #[test]
+    fn poisson_mean_and_variance() {
+        let mut rng = ChaCha8Rng::seed_from_u64(2);
+        for lambda in [0.3, 4.0, 50.0, 2.0e4] {
+            let k = 20000;
+            let v: Vec<f64> = (0..k).map(|_| poisson(lambda, &mut rng)).collect();
+            let m = v.iter().sum::<f64>() / k as f64;
+            let var = v.iter().map(|x| (x - m).powi(2)).sum::<f64>() / k as f64;
+            assert!((m / lambda - 1.0).abs() < 0.03, "{lambda}: mean {m}");
+            assert!((var / lambda - 1.0).abs() < 0.06, "{lambda}: var {var}");
+        }
     }
 }
