@@ -340,7 +340,7 @@ fn presets_round_trip_through_toml() {
     for name in ["single", "binary", "crossing"] {
         let s = Scene::preset(name).unwrap();
         s.validate().unwrap();
-        let text = s.to_toml_string();
+        let text = s.to_toml_string().unwrap();
         let back = Scene::from_toml_str(&text).unwrap();
         assert_eq!(back, s, "{name}");
         assert_eq!(Scene::load(name).unwrap(), s);

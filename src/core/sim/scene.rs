@@ -274,9 +274,13 @@ impl Scene {
         Ok(scene)
     }
 
-    /// The scene as TOML.
-    pub fn to_toml_string(&self) -> String {
-        toml::to_string_pretty(self).unwrap_or_default()
+    /// The scene as TOML (fails only for values TOML cannot hold, such as
+    /// a seed above 2^63 − 1).
+    pub fn to_toml_string(&self) -> Result<String, SceneError> {
+        toml::to_string_pretty(self).map_err(|e| SceneError::Parse {
+            source_name: self.name.clone(),
+            message: e.to_string(),
+        })
     }
 
     /// A preset name or the path of a TOML file (the one file access of the
