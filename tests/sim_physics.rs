@@ -434,3 +434,17 @@ fn fourier_filter_ao_corrects_inside_the_control_radius() {
     println!("image max / DL peak: AO off {p_off:.3}, Fourier AO (20 actuators) {p_ao:.3}");
     assert!(p_ao > 0.3 && p_ao > 4.0 * p_off);
 }
+
+#[test]
+fn a_star_off_the_detector_is_not_rendered() {
+    let mut s = quiet_scene();
+    s.star.position = Point::new(-20.0, 100.0);
+    s.drift = Point::new(400.0, 0.0); // 20 px per frame: on chip next frame
+    let mut sim = Simulator::new(s, 1).unwrap();
+    let f = sim.step();
+    assert!(f.image.iter().all(|&v| v == 0.0));
+    assert_eq!(f.fields[0].position, Point::new(-20.0, 100.0));
+    let f = sim.step();
+    assert!((f.image[[100, 0]] as f64) > 0.0);
+    assert_eq!(sim.star_positions()[0], Point::new(20.0, 100.0));
+}

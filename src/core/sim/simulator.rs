@@ -311,8 +311,13 @@ impl Simulator {
         let mut fields = Vec::with_capacity(positions.len());
         for (pos, (name, flux)) in positions.into_iter().zip(self.star_fluxes()) {
             let mut field = Array2::<Complex32>::zeros((n, n));
-            self.engine
-                .render(self.phase.view(), pos, flux, &mut field, Some(&mut image));
+            // The FFT grid is periodic: a star off the detector would wrap
+            // round to the far side, so it is not rendered at all.
+            let on_chip = |v: f64| (0.0..=(n - 1) as f64).contains(&v);
+            if on_chip(pos.x) && on_chip(pos.y) {
+                self.engine
+                    .render(self.phase.view(), pos, flux, &mut field, Some(&mut image));
+            }
             fields.push(StarField {
                 name,
                 flux,
