@@ -448,3 +448,52 @@ fn a_star_off_the_detector_is_not_rendered() {
     assert!((f.image[[100, 0]] as f64) > 0.0);
     assert_eq!(sim.star_positions()[0], Point::new(20.0, 100.0));
 }
+
+/// Correlation of two phase maps after removing their means.
+fn phase_corr(a: &Array2<f32>, b: &Array2<f32>) -> f64 {
+    let n = a.len() as f64;
+    let (ma, mb) = (a.sum() as f64 / n, b.sum() as f64 / n);
+    let (mut sab, mut saa, mut sbb) = (0.0, 0.0, 0.0);
+    for (x, y) in a.iter().zip(b) {
+        let (x, y) = (*x as f64 - ma, *y as f64 - mb);
+        sab += x * y;
+        saa += x * x;
+        sbb += y * y;
+    }
+    sab / (saa * sbb).sqrt()
+}
+
+#[test]
+fn boiling_decorrelates_the_turbulence_slowly() {
+    let pupil = Pupil::new(256, 6.3, 0.0);
+    let detilt = |p: &Array2<f32>| {
+        let mut q = p.clone();
+        remove_tilt(&pupil, &mut q, 1.0);
+        q
+    };
+    let (mut lag1, mut lag60) = (0.0, 0.0);
+    let seeds = 8;
+    for seed in 0..seeds {
+        let mut s = Scene::preset("single").unwrap();
+        s.turbulence.wind = Point::new(0.0, 0.0);
+        let mut frozen = Simulator::new(s.clone(), seed).unwrap();
+        s.turbulence.boiling_time = Some(0.25); // 5 frames
+        let mut boil = Simulator::new(s, seed).unwrap();
+        let first = detilt(boil.current_phase());
+        let f0 = frozen.current_phase().clone();
+        boil.advance();
+        frozen.advance();
+        lag1 += phase_corr(&first, &detilt(boil.current_phase()));
+        for _ in 0..59 {
+            boil.advance();
+            frozen.advance();
+        }
+        lag60 += phase_corr(&first, &detilt(boil.current_phase()));
+        // Without wind or boiling the screen never changes.
+        assert_eq!(frozen.current_phase(), &f0);
+    }
+    let (lag1, lag60) = (lag1 / seeds as f64, lag60 / seeds as f64);
+    println!("boiling (τ = 5 frames): mean correlation lag 1 {lag1:.3}, lag 60 {lag60:.3}");
+    assert!(lag1 > 0.9, "{lag1}");
+    assert!(lag60.abs() < 0.25, "{lag60}");
+}

@@ -52,6 +52,9 @@ pub struct Turbulence {
     /// spatial frequencies below N_act/(2D) are removed (keeps a realistic
     /// halo). When set, `d_over_r0_ao` is not used.
     pub fourier_actuators: Option<f64>,
+    /// Boiling: decorrelation time of the turbulence besides frozen flow,
+    /// seconds; absent = pure frozen flow.
+    pub boiling_time: Option<f64>,
 }
 
 impl Default for Turbulence {
@@ -64,6 +67,7 @@ impl Default for Turbulence {
             screen_size: 512,
             subharmonics: true,
             fourier_actuators: None,
+            boiling_time: None,
         }
     }
 }
@@ -369,6 +373,9 @@ impl Scene {
             ));
         }
         finite("turbulence.wind", t.wind)?;
+        if let Some(tau) = t.boiling_time {
+            pos("turbulence.boiling_time", tau)?;
+        }
         if !t.screen_size.is_power_of_two()
             || (t.screen_size as f64) < self.pupil_diameter() + 2.0
             || t.screen_size > 8192

@@ -145,6 +145,19 @@ fn centre_spot(pupil: &Pupil, phase: &mut Array2<f32>) {
     }
 }
 
+/// Boiling: the phase is cos θ·A + sin θ·B of two independent frozen-flow
+/// screens, θ growing by dt/τ per frame; when A's weight reaches zero, B
+/// becomes A and a fresh screen enters as B. cos² + sin² = 1 keeps the
+/// statistics exact while the pattern decorrelates on the time scale τ and
+/// never repeats. (Each renewal draws one screen, a one-frame cost spike.)
+struct Boiling {
+    other: PhaseScreen,
+    theta: f64,
+    rate: f64,
+    epoch: u64,
+    buf: Array2<f32>,
+}
+
 /// The in-process camera + stage simulator.
 pub struct Simulator {
     scene: Scene,
@@ -153,6 +166,7 @@ pub struct Simulator {
     screen: PhaseScreen,
     phase: Array2<f32>,
     ao_scale: f64,
+    boil: Option<Boiling>,
     refs: RefSpots,
     detector: Detector,
     noise: ChaCha8Rng,
@@ -180,6 +194,13 @@ impl Simulator {
             highpass: t.fourier_actuators.map_or(0.0, |n| n / (2.0 * d)),
         };
         let screen = PhaseScreen::from_seed(params, seed ^ SCREEN_STREAM);
+        let boil = t.boiling_time.map(|tau| Boiling {
+            other: PhaseScreen::from_seed(params, (seed ^ SCREEN_STREAM).wrapping_add(1)),
+            theta: 0.0,
+            rate: scene.frame_period / tau,
+            epoch: 1,
+            buf: Array2::zeros((side, side)),
+        });
         // r0 → r0′: the phase scales as r0^(−5/6).
         let ao_scale = match (t.fourier_actuators, t.d_over_r0_ao) {
             (Some(_), _) | (None, None) => 1.0,
@@ -193,6 +214,7 @@ impl Simulator {
             screen,
             phase: Array2::zeros((side, side)),
             ao_scale,
+            boil,
             detector,
             noise: ChaCha8Rng::seed_from_u64(seed ^ NOISE_STREAM),
             stage,
@@ -294,8 +316,18 @@ impl Simulator {
     /// The pupil phase the star sees now (radians, the pupil's bounding box),
     /// AO model and fast tip/tilt applied.
     pub fn current_phase(&mut self) -> &Array2<f32> {
-        self.screen
-            .sample_into(0.0, 0.0, self.ao_scale, &mut self.phase);
+        match &mut self.boil {
+            None => self
+                .screen
+                .sample_into(0.0, 0.0, self.ao_scale, &mut self.phase),
+            Some(b) => {
+                let (c, s) = (b.theta.cos(), b.theta.sin());
+                self.screen
+                    .sample_into(0.0, 0.0, self.ao_scale * c, &mut self.phase);
+                b.other.sample_into(0.0, 0.0, self.ao_scale * s, &mut b.buf);
+                self.phase += &b.buf;
+            }
+        }
         if let Some(tt) = &self.scene.tip_tilt {
             remove_tilt(self.engine.pupil(), &mut self.phase, tt.gain);
         }
@@ -359,6 +391,21 @@ impl Simulator {
         let dt = self.scene.frame_period;
         let w = self.scene.turbulence.wind;
         self.screen.advance(w.x, w.y);
+        if let Some(b) = &mut self.boil {
+            b.other.advance(w.x, w.y);
+            b.theta += b.rate;
+            if b.theta >= std::f64::consts::FRAC_PI_2 {
+                // The first screen's weight reached zero: the second takes
+                // its place and a fresh one enters with weight zero.
+                b.theta -= std::f64::consts::FRAC_PI_2;
+                b.epoch += 1;
+                let fresh = PhaseScreen::from_seed(
+                    *self.screen.params(),
+                    (self.seed ^ SCREEN_STREAM).wrapping_add(b.epoch),
+                );
+                self.screen = std::mem::replace(&mut b.other, fresh);
+            }
+        }
         self.stage.step(dt);
         self.index += 1;
         self.t = self.index as f64 * dt;
