@@ -164,3 +164,29 @@ fn moving_average_of_ten() {
     m.push(f64::NAN);
     assert!((m.value() - 19.5).abs() < 1e-12);
 }
+
+#[test]
+fn a_cropped_field_with_an_origin_couples_the_same() {
+    let pos = Point::new(130.2, 118.6);
+    let full = airy_field(pos, 1.0, 0.0);
+    let (x0, y0) = (90usize, 70usize);
+    let crop = full
+        .field
+        .slice(ndarray::s![y0..y0 + 100, x0..x0 + 90])
+        .to_owned();
+    let power = field_power(&full);
+    let cropped = StarField {
+        origin: (x0, y0),
+        field: crop,
+        ..full.clone()
+    };
+    for at in [pos, pos + Point::new(3.5, -2.0)] {
+        let a = eta(&full, at, 9.0);
+        let b = smfcouple::core::coupling::eta_with_power(&cropped, power, at, 9.0);
+        assert!((a - b).abs() < 1e-6, "{a} vs {b}");
+    }
+    let (ea, pa) = eta_max(&full, pos, 9.0);
+    let (eb, pb) = smfcouple::core::coupling::eta_max_with_power(&cropped, power, pos, 9.0);
+    assert_eq!(pa, pb);
+    assert!((ea - eb).abs() < 1e-6);
+}
