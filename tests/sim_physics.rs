@@ -20,6 +20,7 @@ fn screen_variance_equals_discrete_psd_sum() {
         r0: 4.0,
         l0: 16.0,
         subharmonics: false,
+        highpass: 0.0,
     };
     let expect = discrete_psd_variance(&p);
     let mut rng = ChaCha8Rng::seed_from_u64(11);
@@ -46,6 +47,7 @@ fn structure_function_over_the_pupil_is_kolmogorov() {
         r0,
         l0: f64::INFINITY,
         subharmonics: true,
+        highpass: 0.0,
     };
     let pupil = Pupil::new(256, 6.3, 0.0);
     let side = pupil.side();
@@ -90,6 +92,7 @@ fn frozen_flow_translates_the_screen() {
         r0: 5.0,
         l0: 200.0,
         subharmonics: true,
+        highpass: 0.0,
     };
     let mut s = PhaseScreen::from_seed(p, 9);
     let mut a = Array2::<f32>::zeros((20, 20));
@@ -136,6 +139,7 @@ fn marechal_strehl_follows_exp_minus_variance() {
             r0: d / d_over_r0,
             l0: 10.0 * d,
             subharmonics: true,
+            highpass: 0.0,
         };
         let (mut s_sum, mut m_sum, mut var_sum) = (0.0, 0.0, 0.0);
         let k = 30;
@@ -336,7 +340,7 @@ fn presets_round_trip_through_toml() {
     for name in ["single", "binary", "crossing"] {
         let s = Scene::preset(name).unwrap();
         s.validate().unwrap();
-        let text = s.to_toml_string();
+        let text = s.to_toml_string().unwrap();
         let back = Scene::from_toml_str(&text).unwrap();
         assert_eq!(back, s, "{name}");
         assert_eq!(Scene::load(name).unwrap(), s);
@@ -389,4 +393,107 @@ fn fits_keys_describe_the_scene() {
         assert!(names.contains(&k), "{k}");
     }
     assert!(names.iter().all(|k| k.len() <= 8));
+}
+
+#[test]
+fn fourier_filter_ao_corrects_inside_the_control_radius() {
+    let p = ScreenParams {
+        n: 64,
+        r0: 4.0,
+        l0: 64.0,
+        subharmonics: true,
+        highpass: 8.0 / 64.0,
+    };
+    let expect = discrete_psd_variance(&p);
+    let mut rng = ChaCha8Rng::seed_from_u64(5);
+    let (mut s, mut cnt) = (0.0, 0.0);
+    for _ in 0..300 {
+        let (a, b) = fft_screen_pair(&p, &mut rng);
+        s += a.iter().chain(b.iter()).map(|v| v * v).sum::<f64>();
+        cnt += (a.len() + b.len()) as f64;
+    }
+    let ratio = s / cnt / expect;
+    println!("filtered screen variance ratio {ratio:.4}");
+    assert!((ratio - 1.0).abs() < 0.03);
+
+    // In the simulator: far better peaks than AO off (fitting error
+    // 0.23 (D/(N_act r0))^(5/3) ≈ 0.09 rad² for 20 actuators at D/r0 = 11).
+    let peak_of = |scene: Scene| {
+        let mut sim = Simulator::new(scene, 8).unwrap();
+        let peak = Pupil::new(256, 6.3, 0.0).peak_fraction() * sim.scene().star.flux;
+        (0..8)
+            .map(|_| sim.step().image.iter().cloned().fold(0.0f32, f32::max) as f64 / peak)
+            .sum::<f64>()
+            / 8.0
+    };
+    let mut off = quiet_scene();
+    off.turbulence.d_over_r0_ao = None;
+    let mut fourier = off.clone();
+    fourier.turbulence.fourier_actuators = Some(20.0);
+    let (p_off, p_ao) = (peak_of(off), peak_of(fourier));
+    println!("image max / DL peak: AO off {p_off:.3}, Fourier AO (20 actuators) {p_ao:.3}");
+    assert!(p_ao > 0.3 && p_ao > 4.0 * p_off);
+}
+
+#[test]
+fn a_star_off_the_detector_is_not_rendered() {
+    let mut s = quiet_scene();
+    s.star.position = Point::new(-20.0, 100.0);
+    s.drift = Point::new(400.0, 0.0); // 20 px per frame: on chip next frame
+    let mut sim = Simulator::new(s, 1).unwrap();
+    let f = sim.step();
+    assert!(f.image.iter().all(|&v| v == 0.0));
+    assert_eq!(f.fields[0].position, Point::new(-20.0, 100.0));
+    let f = sim.step();
+    assert!((f.image[[100, 0]] as f64) > 0.0);
+    assert_eq!(sim.star_positions()[0], Point::new(20.0, 100.0));
+}
+
+/// Correlation of two phase maps after removing their means.
+fn phase_corr(a: &Array2<f32>, b: &Array2<f32>) -> f64 {
+    let n = a.len() as f64;
+    let (ma, mb) = (a.sum() as f64 / n, b.sum() as f64 / n);
+    let (mut sab, mut saa, mut sbb) = (0.0, 0.0, 0.0);
+    for (x, y) in a.iter().zip(b) {
+        let (x, y) = (*x as f64 - ma, *y as f64 - mb);
+        sab += x * y;
+        saa += x * x;
+        sbb += y * y;
+    }
+    sab / (saa * sbb).sqrt()
+}
+
+#[test]
+fn boiling_decorrelates_the_turbulence_slowly() {
+    let pupil = Pupil::new(256, 6.3, 0.0);
+    let detilt = |p: &Array2<f32>| {
+        let mut q = p.clone();
+        remove_tilt(&pupil, &mut q, 1.0);
+        q
+    };
+    let (mut lag1, mut lag60) = (0.0, 0.0);
+    let seeds = 8;
+    for seed in 0..seeds {
+        let mut s = Scene::preset("single").unwrap();
+        s.turbulence.wind = Point::new(0.0, 0.0);
+        let mut frozen = Simulator::new(s.clone(), seed).unwrap();
+        s.turbulence.boiling_time = Some(0.25); // 5 frames
+        let mut boil = Simulator::new(s, seed).unwrap();
+        let first = detilt(boil.current_phase());
+        let f0 = frozen.current_phase().clone();
+        boil.advance();
+        frozen.advance();
+        lag1 += phase_corr(&first, &detilt(boil.current_phase()));
+        for _ in 0..59 {
+            boil.advance();
+            frozen.advance();
+        }
+        lag60 += phase_corr(&first, &detilt(boil.current_phase()));
+        // Without wind or boiling the screen never changes.
+        assert_eq!(frozen.current_phase(), &f0);
+    }
+    let (lag1, lag60) = (lag1 / seeds as f64, lag60 / seeds as f64);
+    println!("boiling (τ = 5 frames): mean correlation lag 1 {lag1:.3}, lag 60 {lag60:.3}");
+    assert!(lag1 > 0.9, "{lag1}");
+    assert!(lag60.abs() < 0.25, "{lag60}");
 }

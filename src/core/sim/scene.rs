@@ -48,6 +48,13 @@ pub struct Turbulence {
     pub screen_size: usize,
     /// Add the low-order subharmonics to the FFT screen.
     pub subharmonics: bool,
+    /// Fourier-filter AO instead of r0 → r0′: actuators across the pupil;
+    /// spatial frequencies below N_act/(2D) are removed (keeps a realistic
+    /// halo). When set, `d_over_r0_ao` is not used.
+    pub fourier_actuators: Option<f64>,
+    /// Boiling: decorrelation time of the turbulence besides frozen flow,
+    /// seconds; absent = pure frozen flow.
+    pub boiling_time: Option<f64>,
 }
 
 impl Default for Turbulence {
@@ -59,6 +66,8 @@ impl Default for Turbulence {
             wind: Point::new(2.0, 1.3),
             screen_size: 512,
             subharmonics: true,
+            fourier_actuators: None,
+            boiling_time: None,
         }
     }
 }
@@ -269,9 +278,13 @@ impl Scene {
         Ok(scene)
     }
 
-    /// The scene as TOML.
-    pub fn to_toml_string(&self) -> String {
-        toml::to_string_pretty(self).unwrap_or_default()
+    /// The scene as TOML (fails only for values TOML cannot hold, such as
+    /// a seed above 2^63 − 1).
+    pub fn to_toml_string(&self) -> Result<String, SceneError> {
+        toml::to_string_pretty(self).map_err(|e| SceneError::Parse {
+            source_name: self.name.clone(),
+            message: e.to_string(),
+        })
     }
 
     /// A preset name or the path of a TOML file (the one file access of the
@@ -348,7 +361,21 @@ impl Scene {
             pos("turbulence.d_over_r0_ao", a)?;
         }
         pos("turbulence.l0_over_d", t.l0_over_d)?;
+        if let Some(n) = t.fourier_actuators
+            && !(n.is_finite() && n >= 1.0 && n <= self.pupil_diameter())
+        {
+            return Err(invalid(
+                "turbulence.fourier_actuators",
+                format!(
+                    "must be from 1 to the pupil diameter ({:.1} px), got {n}",
+                    self.pupil_diameter()
+                ),
+            ));
+        }
         finite("turbulence.wind", t.wind)?;
+        if let Some(tau) = t.boiling_time {
+            pos("turbulence.boiling_time", tau)?;
+        }
         if !t.screen_size.is_power_of_two()
             || (t.screen_size as f64) < self.pupil_diameter() + 2.0
             || t.screen_size > 8192
