@@ -4,8 +4,10 @@
 //! - [`core`]: the pure science (simulator, detection, identification,
 //!   control, coupling, the acquisition state machine).
 //! - [`io`]: FITS frames in and out, ds9 regions, telemetry.
+//! - [`tui`]: the terminal interface's image widget, overlays and themes.
 //! - [`commands`]: the subcommands behind the CLI.
 
 pub mod commands;
 pub mod core;
 pub mod io;
+pub mod tui;

@@ -1,0 +1,659 @@
+//! The acquisition-image widget: writes the camera frame straight into a
+//! ratatui `Buffer` as half-block or braille cells, with overlays.
+//!
+//! - Half-block (default): '▀' with fg = upper pixel and bg = lower pixel,
+//!   1×2 dots per cell; in most fonts the dots are square.
+//! - Braille: U+2800 + dot bits, 2×4 dots per cell, one colour per cell
+//!   (the brightest lit dot's). A dot is lit when its display value passes
+//!   a threshold, or an ordered (Bayer) dither pattern for extended light.
+//!   Unlit cells are blank, so a dark noisy background costs little on the
+//!   wire: the low-bandwidth mode.
+//! - With [`ColorDepth::Mono`] (NO_COLOR) half-block cells become shade
+//!   glyphs (' ░▒▓█') and overlays are drawn as half-block glyphs.
+//!
+//! Orientation: by default the image is shown as ds9 shows FITS data,
+//! **y up**: image row 0 (FITS row 1) is at the bottom of the view.
+//! [`Viewport::y_up`] = false puts row 0 at the top (array order).
+//!
+//! Zoom is in dots per image pixel: ≥ 1 magnifies (nearest pixel), < 1
+//! bins (mean or max over the pixels under each dot). The pan point
+//! [`Viewport::center`] is the image position shown at the centre of the
+//! widget. [`ViewMap`] converts image pixels to cells and back, the latter
+//! for mouse clicks.
+
+use crate::core::frame::{Image, Point};
+use crate::tui::colormap::{ColorDepth, ColorLut};
+use crate::tui::overlay::{Mark, OverlayColors};
+use crate::tui::stretch::LevelMap;
+use ratatui::buffer::Buffer;
+use ratatui::layout::Rect;
+use ratatui::style::{Color, Modifier};
+use ratatui::widgets::{StatefulWidget, Widget};
+
+/// How image pixels become terminal cells.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum RenderMode {
+    /// 1×2 dots per cell, full colour: the default.
+    HalfBlock,
+    /// 2×4 dots per cell, one colour per cell: low bandwidth.
+    Braille(Dither),
+}
+
+/// Default number of display levels (colours per colormap).
+pub const DEFAULT_LEVELS: u8 = 24;
+
+/// Default [`DotMemory`] deadband, in levels, for live views: with the
+/// defaults a new 256×256 noisy frame costs ≈ 10–20 KB in half-block at
+/// 160×48 (see `bandwidth`), where an exact redraw costs ≈ 145 KB.
+pub const DEFAULT_DEADBAND: u8 = 3;
+
+impl RenderMode {
+    /// Braille with the default threshold: 0.6 of the display range, about
+    /// 2.5σ above the sky with zscale limits, so sky noise stays dark and
+    /// the stars show.
+    pub const BRAILLE: RenderMode = RenderMode::Braille(Dither::Threshold(0.6));
+
+    /// Dots per cell, (across, down).
+    pub fn dots_per_cell(self) -> (u16, u16) {
+        match self {
+            RenderMode::HalfBlock => (1, 2),
+            RenderMode::Braille(_) => (2, 4),
+        }
+    }
+
+    pub fn name(self) -> &'static str {
+        match self {
+            RenderMode::HalfBlock => "half-block",
+            RenderMode::Braille(_) => "braille",
+        }
+    }
+}
+
+/// When a braille dot is lit.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Dither {
+    /// Lit when the normalized display value is at least this (0..1).
+    Threshold(f32),
+    /// Lit when the value exceeds a 2×4 Bayer-matrix threshold.
+    Ordered,
+}
+
+/// How pixels are combined when a dot covers several (zoom < 1).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Binning {
+    Mean,
+    /// Keeps single hot or undersampled pixels visible.
+    Max,
+}
+
+/// Zoom, pan and orientation of the view.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Viewport {
+    /// Dots per image pixel.
+    pub zoom: f64,
+    /// Image position at the centre of the widget, pixels.
+    pub center: Point,
+    /// ds9 orientation (row 0 at the bottom) when true, the default.
+    pub y_up: bool,
+    pub binning: Binning,
+}
+
+impl Viewport {
+    /// Zoom 1 centred on an `nx`×`ny` image, ds9 orientation.
+    pub fn centered(nx: usize, ny: usize) -> Self {
+        Self {
+            zoom: 1.0,
+            center: Point::new((nx as f64 - 1.0) / 2.0, (ny as f64 - 1.0) / 2.0),
+            y_up: true,
+            binning: Binning::Mean,
+        }
+    }
+
+    /// The largest zoom at which the whole image fits the area.
+    pub fn fit(nx: usize, ny: usize, area: Rect, mode: RenderMode) -> Self {
+        let (dx, dy) = mode.dots_per_cell();
+        let w = (area.width * dx) as f64;
+        let h = (area.height * dy) as f64;
+        let zoom = (w / nx.max(1) as f64).min(h / ny.max(1) as f64);
+        Self {
+            zoom: if zoom > 0.0 { zoom } else { 1.0 },
+            ..Self::centered(nx, ny)
+        }
+    }
+}
+
+/// The mapping between image pixels, dots and terminal cells for one
+/// widget area. Dot `(i, j)` is column `i`, row `j` from the top-left of
+/// the area and spans the continuous range `i..i+1`, `j..j+1`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ViewMap {
+    pub area: Rect,
+    pub mode: RenderMode,
+    pub view: Viewport,
+    /// Image size (columns, rows).
+    pub image_size: (usize, usize),
+}
+
+impl ViewMap {
+    pub fn new(area: Rect, mode: RenderMode, view: Viewport, image_size: (usize, usize)) -> Self {
+        Self {
+            area,
+            mode,
+            view,
+            image_size,
+        }
+    }
+
+    /// Width and height of the dot grid.
+    pub fn dot_size(&self) -> (usize, usize) {
+        let (dx, dy) = self.mode.dots_per_cell();
+        (
+            self.area.width as usize * dx as usize,
+            self.area.height as usize * dy as usize,
+        )
+    }
+
+    /// Image position of a continuous dot coordinate.
+    pub fn dot_to_image(&self, u: f64, v: f64) -> Point {
+        let (w, h) = self.dot_size();
+        let z = self.view.zoom;
+        let x = self.view.center.x + (u - w as f64 / 2.0) / z;
+        let dy = (v - h as f64 / 2.0) / z;
+        let y = if self.view.y_up {
+            self.view.center.y - dy
+        } else {
+            self.view.center.y + dy
+        };
+        Point::new(x, y)
+    }
+
+    /// Continuous dot coordinate of an image position (inverse of
+    /// [`ViewMap::dot_to_image`]). A pixel centre maps to a dot centre
+    /// whenever the zoom is an integer.
+    pub fn image_to_dot(&self, p: Point) -> (f64, f64) {
+        let (w, h) = self.dot_size();
+        let z = self.view.zoom;
+        let u = (p.x - self.view.center.x) * z + w as f64 / 2.0;
+        let dy = (p.y - self.view.center.y) * z;
+        let v = if self.view.y_up { -dy } else { dy } + h as f64 / 2.0;
+        (u, v)
+    }
+
+    /// The terminal cell (absolute column, row) showing image position `p`,
+    /// or `None` when it is outside the widget.
+    pub fn image_to_cell(&self, p: Point) -> Option<(u16, u16)> {
+        let (u, v) = self.image_to_dot(p);
+        let (dx, dy) = self.mode.dots_per_cell();
+        let (c, r) = ((u / dx as f64).floor(), (v / dy as f64).floor());
+        if c < 0.0 || r < 0.0 || c >= self.area.width as f64 || r >= self.area.height as f64 {
+            return None;
+        }
+        Some((self.area.x + c as u16, self.area.y + r as u16))
+    }
+
+    /// The image position at the centre of terminal cell (`col`, `row`)
+    /// (absolute coordinates, as mouse events report them), or `None` when
+    /// the cell is outside the widget or shows no part of the image. A cell
+    /// on the image's edge gives its centre clamped to the image.
+    pub fn cell_to_image(&self, col: u16, row: u16) -> Option<Point> {
+        if col < self.area.x
+            || row < self.area.y
+            || col >= self.area.x + self.area.width
+            || row >= self.area.y + self.area.height
+        {
+            return None;
+        }
+        let (dx, dy) = self.mode.dots_per_cell();
+        let u = ((col - self.area.x) as f64 + 0.5) * dx as f64;
+        let v = ((row - self.area.y) as f64 + 0.5) * dy as f64;
+        let p = self.dot_to_image(u, v);
+        // Half the cell's extent in image pixels.
+        let (hx, hy) = (
+            0.5 * dx as f64 / self.view.zoom,
+            0.5 * dy as f64 / self.view.zoom,
+        );
+        let (nx, ny) = (self.image_size.0 as f64, self.image_size.1 as f64);
+        let overlaps =
+            p.x + hx > -0.5 && p.x - hx < nx - 0.5 && p.y + hy > -0.5 && p.y - hy < ny - 0.5;
+        overlaps.then(|| Point::new(p.x.clamp(-0.5, nx - 0.5), p.y.clamp(-0.5, ny - 0.5)))
+    }
+
+    /// For each dot column (or row), the range of image pixels it samples;
+    /// empty when it falls outside the image.
+    fn pixel_ranges(&self, n_dots: usize, n_pix: usize, axis_y: bool) -> Vec<(usize, usize)> {
+        let z = self.view.zoom;
+        let half = 0.5 / z;
+        (0..n_dots)
+            .map(|d| {
+                let c = d as f64 + 0.5;
+                let p = if axis_y {
+                    self.dot_to_image(0.5, c).y
+                } else {
+                    self.dot_to_image(c, 0.5).x
+                };
+                let (lo, hi) = if z >= 1.0 {
+                    let k = p.round();
+                    (k, k + 1.0)
+                } else {
+                    // Pixels whose centres fall under the dot's footprint.
+                    ((p - half).ceil(), (p + half).ceil())
+                };
+                let lo = lo.max(0.0);
+                let hi = hi.min(n_pix as f64);
+                if hi <= lo {
+                    (0, 0)
+                } else {
+                    (lo as usize, hi as usize)
+                }
+            })
+            .collect()
+    }
+}
+
+/// What the previous draw showed, for conditional replenishment: a dot
+/// keeps its displayed level until the new frame's level differs from it
+/// by more than `deadband` levels. Sky noise then stops repainting every
+/// cell each frame (the terminal diff sends nothing for a cell that did
+/// not change) while stars, moves and real changes come through at once.
+/// The memory is cleared whenever the area, mode, zoom, pan, orientation,
+/// stretch or number of levels changes (call [`DotMemory::clear`] after
+/// anything else that should repaint exactly, e.g. new fixed limits).
+/// `deadband = 0` shows every frame exactly.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct DotMemory {
+    pub deadband: u8,
+    key: Option<MemoryKey>,
+    shown: Vec<u8>,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct MemoryKey {
+    area: Rect,
+    mode: RenderMode,
+    zoom: f64,
+    center: Point,
+    y_up: bool,
+    levels: u8,
+    stretch: &'static str,
+}
+
+impl DotMemory {
+    pub fn new(deadband: u8) -> Self {
+        Self {
+            deadband,
+            ..Self::default()
+        }
+    }
+
+    /// Forget what was shown (the next draw is exact).
+    pub fn clear(&mut self) {
+        self.key = None;
+        self.shown.clear();
+    }
+
+    /// Replace `lv` by the remembered levels where the change is within
+    /// the deadband, and remember the result.
+    fn apply(&mut self, key: MemoryKey, lv: &mut [u8]) {
+        if self.key != Some(key) || self.shown.len() != lv.len() {
+            self.key = Some(key);
+            self.shown = lv.to_vec();
+            return;
+        }
+        let d = self.deadband;
+        for (new, old) in lv.iter_mut().zip(self.shown.iter_mut()) {
+            let special = *new >= LevelMap::MAX_LEVELS || *old >= LevelMap::MAX_LEVELS;
+            if !special && new.abs_diff(*old) <= d {
+                *new = *old;
+            } else {
+                *old = *new;
+            }
+        }
+    }
+}
+
+/// The level given to dots outside the image (drawn as background).
+const OUTSIDE: u8 = u8::MAX;
+
+/// The image widget. Build one per draw; it borrows everything.
+#[derive(Clone, Copy, Debug)]
+pub struct ImageView<'a> {
+    pub image: &'a Image,
+    /// Display quantization for this frame (limits and stretch).
+    pub levels: &'a LevelMap,
+    /// One colour per level.
+    pub lut: &'a ColorLut,
+    pub view: Viewport,
+    pub mode: RenderMode,
+    pub marks: &'a [Mark],
+    pub colors: OverlayColors,
+}
+
+/// 2×4 Bayer thresholds for ordered braille dither, `[row][col]`.
+const BAYER_2X4: [[f32; 2]; 4] = [
+    [0.5 / 8.0, 4.5 / 8.0],
+    [6.5 / 8.0, 2.5 / 8.0],
+    [1.5 / 8.0, 5.5 / 8.0],
+    [7.5 / 8.0, 3.5 / 8.0],
+];
+
+/// Braille dot bits, `[row][col]` (Unicode dot numbering 1-8).
+const BRAILLE_BITS: [[u8; 2]; 4] = [[0x01, 0x08], [0x02, 0x10], [0x04, 0x20], [0x40, 0x80]];
+
+const SHADES: [&str; 5] = [" ", "░", "▒", "▓", "█"];
+
+impl<'a> ImageView<'a> {
+    pub fn new(
+        image: &'a Image,
+        levels: &'a LevelMap,
+        lut: &'a ColorLut,
+        view: Viewport,
+        mode: RenderMode,
+    ) -> Self {
+        Self {
+            image,
+            levels,
+            lut,
+            view,
+            mode,
+            marks: &[],
+            colors: OverlayColors::default(),
+        }
+    }
+
+    pub fn marks(mut self, marks: &'a [Mark]) -> Self {
+        self.marks = marks;
+        self
+    }
+
+    pub fn colors(mut self, colors: OverlayColors) -> Self {
+        self.colors = colors;
+        self
+    }
+
+    /// The pixel ↔ cell mapping this widget uses in `area`.
+    pub fn map(&self, area: Rect) -> ViewMap {
+        ViewMap::new(
+            area,
+            self.mode,
+            self.view,
+            (self.image.ncols(), self.image.nrows()),
+        )
+    }
+
+    /// Display level of every dot, row-major (`OUTSIDE` off the image).
+    fn dot_levels(&self, map: &ViewMap) -> Vec<u8> {
+        let (w, h) = map.dot_size();
+        let (ny, nx) = self.image.dim();
+        let xs = map.pixel_ranges(w, nx, false);
+        let ys = map.pixel_ranges(h, ny, true);
+        let mut out = vec![OUTSIDE; w * h];
+        let single = self.view.zoom >= 1.0;
+        for (j, &(y0, y1)) in ys.iter().enumerate() {
+            if y1 == y0 {
+                continue;
+            }
+            let row_out = &mut out[j * w..(j + 1) * w];
+            if single {
+                let row = self.image.row(y0);
+                for (o, &(x0, x1)) in row_out.iter_mut().zip(&xs) {
+                    if x1 > x0 {
+                        *o = self.levels.level(row[x0]);
+                    }
+                }
+                continue;
+            }
+            for (o, &(x0, x1)) in row_out.iter_mut().zip(&xs) {
+                if x1 == x0 {
+                    continue;
+                }
+                let block = self.image.slice(ndarray::s![y0..y1, x0..x1]);
+                let mut n = 0usize;
+                let (mut sum, mut max) = (0.0f64, f32::NEG_INFINITY);
+                for &v in block.iter().filter(|v| !v.is_nan()) {
+                    n += 1;
+                    sum += v as f64;
+                    max = max.max(v);
+                }
+                let v = match (n, self.view.binning) {
+                    (0, _) => f32::NAN,
+                    (_, Binning::Mean) => (sum / n as f64) as f32,
+                    (_, Binning::Max) => max,
+                };
+                *o = self.levels.level(v);
+            }
+        }
+        out
+    }
+
+    /// Overlay layer: for each dot, 0 or 1 + index of the mark drawn there
+    /// (later marks over earlier ones).
+    fn overlay_layer(&self, map: &ViewMap) -> Vec<u16> {
+        let (w, h) = map.dot_size();
+        let mut layer = vec![0u16; w * h];
+        let mut dots = Vec::new();
+        for (k, mark) in self.marks.iter().enumerate() {
+            let (cu, cv) = map.image_to_dot(mark.at);
+            dots.clear();
+            mark.dots(cu, cv, self.view.zoom, &mut dots);
+            for &(i, j) in &dots {
+                if i >= 0 && j >= 0 && (i as usize) < w && (j as usize) < h {
+                    layer[j as usize * w + i as usize] = (k + 1).min(u16::MAX as usize) as u16;
+                }
+            }
+        }
+        layer
+    }
+
+    fn level_color(&self, level: u8) -> Color {
+        if level >= LevelMap::MAX_LEVELS {
+            self.colors.background
+        } else {
+            self.lut.get(level)
+        }
+    }
+
+    fn render_half_block(&self, map: &ViewMap, buf: &mut Buffer, lv: &[u8], ov: &[u16]) {
+        let area = map.area;
+        let (w, _) = map.dot_size();
+        let mono = self.lut.depth() == ColorDepth::Mono;
+        let n1 = (self.levels.levels() - 1) as f32;
+        for r in 0..area.height as usize {
+            for c in 0..area.width as usize {
+                let (iu, il) = (2 * r * w + c, (2 * r + 1) * w + c);
+                let Some(cell) = buf.cell_mut((area.x + c as u16, area.y + r as u16)) else {
+                    continue;
+                };
+                let (mu, ml) = (ov[iu], ov[il]);
+                cell.modifier = Modifier::empty();
+                if mono {
+                    cell.set_fg(Color::Reset).set_bg(Color::Reset);
+                    let sym = match (mu > 0, ml > 0) {
+                        (true, true) => "█",
+                        (true, false) => "▀",
+                        (false, true) => "▄",
+                        (false, false) => {
+                            let val = |l: u8| {
+                                if l >= LevelMap::MAX_LEVELS {
+                                    0.0
+                                } else {
+                                    l as f32 / n1
+                                }
+                            };
+                            let m = 0.5 * (val(lv[iu]) + val(lv[il]));
+                            SHADES[((m * 4.0).round() as usize).min(4)]
+                        }
+                    };
+                    cell.set_symbol(sym);
+                    continue;
+                }
+                let fg = if mu > 0 {
+                    self.colors.role(self.marks[mu as usize - 1].role)
+                } else {
+                    self.level_color(lv[iu])
+                };
+                let bg = if ml > 0 {
+                    self.colors.role(self.marks[ml as usize - 1].role)
+                } else {
+                    self.level_color(lv[il])
+                };
+                cell.set_symbol("▀").set_fg(fg).set_bg(bg);
+            }
+        }
+    }
+
+    fn render_braille(
+        &self,
+        map: &ViewMap,
+        buf: &mut Buffer,
+        lv: &[u8],
+        ov: &[u16],
+        dither: Dither,
+    ) {
+        let area = map.area;
+        let (w, _) = map.dot_size();
+        let n1 = (self.levels.levels() - 1) as f32;
+        let mono = self.lut.depth() == ColorDepth::Mono;
+        for r in 0..area.height as usize {
+            for c in 0..area.width as usize {
+                let Some(cell) = buf.cell_mut((area.x + c as u16, area.y + r as u16)) else {
+                    continue;
+                };
+                let (mut bits, mut obits, mut top_mark, mut brightest) = (0u8, 0u8, 0u16, 0u8);
+                for (dj, bit_row) in BRAILLE_BITS.iter().enumerate() {
+                    for (di, &bit) in bit_row.iter().enumerate() {
+                        let idx = (4 * r + dj) * w + 2 * c + di;
+                        if ov[idx] > 0 {
+                            obits |= bit;
+                            top_mark = top_mark.max(ov[idx]);
+                        }
+                        let l = lv[idx];
+                        if l >= LevelMap::MAX_LEVELS {
+                            continue;
+                        }
+                        let v = l as f32 / n1;
+                        let lit = match dither {
+                            Dither::Threshold(t) => v >= t,
+                            Dither::Ordered => v > BAYER_2X4[dj][di],
+                        };
+                        if lit {
+                            bits |= bit;
+                            brightest = brightest.max(l);
+                        }
+                    }
+                }
+                cell.set_bg(self.colors.background);
+                cell.modifier = Modifier::empty();
+                if obits != 0 {
+                    let role = self.marks[top_mark as usize - 1].role;
+                    let fg = if mono {
+                        Color::Reset
+                    } else {
+                        self.colors.role(role)
+                    };
+                    cell.set_char(braille(obits)).set_fg(fg);
+                } else if bits != 0 {
+                    let fg = if mono {
+                        Color::Reset
+                    } else {
+                        self.lut.get(brightest)
+                    };
+                    cell.set_char(braille(bits)).set_fg(fg);
+                } else {
+                    cell.set_symbol(" ").set_fg(Color::Reset);
+                }
+            }
+        }
+    }
+
+    /// Labels: text to the right of each labelled mark, in its role colour.
+    fn render_labels(&self, map: &ViewMap, buf: &mut Buffer) {
+        let (dx, dy) = self.mode.dots_per_cell();
+        let area = map.area;
+        for mark in self.marks {
+            let Some(label) = &mark.label else { continue };
+            let (cu, cv) = map.image_to_dot(mark.at);
+            let u = cu + mark.extent_dots(self.view.zoom) + 1.0;
+            let (c, r) = ((u / dx as f64).ceil(), (cv / dy as f64).floor());
+            if r < 0.0 || r >= area.height as f64 || c < 0.0 {
+                continue;
+            }
+            let fg = if self.lut.depth() == ColorDepth::Mono {
+                Color::Reset
+            } else {
+                self.colors.role(mark.role)
+            };
+            for (k, ch) in label.chars().enumerate() {
+                let col = c as usize + k;
+                if col >= area.width as usize {
+                    break;
+                }
+                if let Some(cell) = buf.cell_mut((area.x + col as u16, area.y + r as u16)) {
+                    cell.set_char(ch)
+                        .set_fg(fg)
+                        .set_bg(self.colors.background)
+                        .modifier = Modifier::BOLD;
+                }
+            }
+        }
+    }
+}
+
+fn braille(bits: u8) -> char {
+    char::from_u32(0x2800 + bits as u32).unwrap_or(' ')
+}
+
+impl Widget for ImageView<'_> {
+    fn render(self, area: Rect, buf: &mut Buffer) {
+        self.draw(area, buf, None);
+    }
+}
+
+impl Widget for &ImageView<'_> {
+    fn render(self, area: Rect, buf: &mut Buffer) {
+        self.draw(area, buf, None);
+    }
+}
+
+/// With a [`DotMemory`]: conditional replenishment against the last draw.
+impl StatefulWidget for &ImageView<'_> {
+    type State = DotMemory;
+    fn render(self, area: Rect, buf: &mut Buffer, memory: &mut DotMemory) {
+        self.draw(area, buf, Some(memory));
+    }
+}
+
+impl StatefulWidget for ImageView<'_> {
+    type State = DotMemory;
+    fn render(self, area: Rect, buf: &mut Buffer, memory: &mut DotMemory) {
+        self.draw(area, buf, Some(memory));
+    }
+}
+
+impl ImageView<'_> {
+    fn draw(&self, area: Rect, buf: &mut Buffer, memory: Option<&mut DotMemory>) {
+        let area = area.intersection(buf.area);
+        if area.is_empty() || self.view.zoom <= 0.0 || !self.view.zoom.is_finite() {
+            return;
+        }
+        let map = self.map(area);
+        let mut lv = self.dot_levels(&map);
+        if let Some(m) = memory {
+            let key = MemoryKey {
+                area,
+                mode: self.mode,
+                zoom: self.view.zoom,
+                center: self.view.center,
+                y_up: self.view.y_up,
+                levels: self.levels.levels(),
+                stretch: self.levels.stretch().name(),
+            };
+            m.apply(key, &mut lv);
+        }
+        let ov = self.overlay_layer(&map);
+        match self.mode {
+            RenderMode::HalfBlock => self.render_half_block(&map, buf, &lv, &ov),
+            RenderMode::Braille(d) => self.render_braille(&map, buf, &lv, &ov, d),
+        }
+        self.render_labels(&map, buf);
+    }
+}

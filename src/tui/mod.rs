@@ -1,0 +1,21 @@
+//! The terminal operator interface (SPEC §5): the image widget and the
+//! pieces it is made of.
+//!
+//! - [`stretch`]: ADU → display levels (linear/log/asinh/sqrt; min/max,
+//!   percentile, zscale limits).
+//! - [`colormap`]: levels → colours (grey, viridis, inferno; xterm-256).
+//! - [`overlay`]: marks in image coordinates (candidates, references,
+//!   centroid, fiber, companion, selection).
+//! - [`image_view`]: the widget (half-block and braille) and its viewport.
+//! - [`theme`]: TOML themes with a palette and semantic slots.
+//! - [`bandwidth`]: bytes sent to the terminal per new frame; synchronized
+//!   draws.
+//! - [`style_map`]: a text picture of a buffer's colours, for snapshots.
+
+pub mod bandwidth;
+pub mod colormap;
+pub mod image_view;
+pub mod overlay;
+pub mod stretch;
+pub mod style_map;
+pub mod theme;

@@ -1,0 +1,437 @@
+//! Display stretch: from camera ADU to normalized 0..1 display values.
+//!
+//! Two steps, as in ds9: *limits* choose the ADU range shown (min/max,
+//! percentiles, IRAF's zscale, or fixed), then a monotonic *stretch*
+//! (linear, log, asinh, sqrt) maps the clipped range onto 0..1.
+//!
+//! Because every stretch is monotonic, quantizing the display into `n`
+//! grey levels is done once per frame in ADU space: [`LevelMap`] holds the
+//! `n - 1` ADU thresholds between levels, so the widget finds a pixel's
+//! level with a binary search instead of evaluating a logarithm per pixel.
+//!
+//! NaN and infinite pixels are ignored when limits are computed and map to
+//! [`LevelMap::NAN_LEVEL`], which the widget draws in the background colour.
+
+use crate::core::frame::Image;
+
+/// Shape of the mapping from the clipped range onto 0..1.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Stretch {
+    Linear,
+    /// `log(a·u + 1) / log(a + 1)` (ds9's log with exponent `a`, ds9's
+    /// default 1000, normalized so 1 maps to 1 as astropy's `LogStretch`).
+    Log {
+        a: f32,
+    },
+    /// `asinh(u / b) / asinh(1 / b)`; small `b` behaves like log for bright
+    /// pixels while staying linear near zero (Lupton et al. 1999).
+    Asinh {
+        b: f32,
+    },
+    Sqrt,
+}
+
+impl Stretch {
+    /// ds9's default log exponent.
+    pub const LOG: Stretch = Stretch::Log { a: 1000.0 };
+    /// astropy's default asinh softening.
+    pub const ASINH: Stretch = Stretch::Asinh { b: 0.1 };
+
+    /// Map `u` in 0..1 (already clipped) to 0..1.
+    pub fn forward(self, u: f32) -> f32 {
+        match self {
+            Stretch::Linear => u,
+            Stretch::Log { a } => (a * u + 1.0).ln() / (a + 1.0).ln(),
+            Stretch::Asinh { b } => (u / b).asinh() / (1.0 / b).asinh(),
+            Stretch::Sqrt => u.max(0.0).sqrt(),
+        }
+    }
+
+    /// The inverse of [`Stretch::forward`] on 0..1.
+    pub fn inverse(self, v: f32) -> f32 {
+        match self {
+            Stretch::Linear => v,
+            Stretch::Log { a } => ((a + 1.0).powf(v) - 1.0) / a,
+            Stretch::Asinh { b } => b * (v * (1.0 / b).asinh()).sinh(),
+            Stretch::Sqrt => v * v,
+        }
+    }
+
+    /// Short name for status lines.
+    pub fn name(self) -> &'static str {
+        match self {
+            Stretch::Linear => "linear",
+            Stretch::Log { .. } => "log",
+            Stretch::Asinh { .. } => "asinh",
+            Stretch::Sqrt => "sqrt",
+        }
+    }
+
+    /// The next stretch in the operator's cycle (linear → log → asinh →
+    /// sqrt → linear), with default parameters.
+    pub fn cycle(self) -> Stretch {
+        match self {
+            Stretch::Linear => Stretch::LOG,
+            Stretch::Log { .. } => Stretch::ASINH,
+            Stretch::Asinh { .. } => Stretch::Sqrt,
+            Stretch::Sqrt => Stretch::Linear,
+        }
+    }
+}
+
+/// How the displayed ADU range is chosen.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Limits {
+    MinMax,
+    /// Lower and upper percentiles, 0..100 (e.g. 0.5 and 99.5).
+    Percentile {
+        lo: f32,
+        hi: f32,
+    },
+    ZScale(ZScaleParams),
+    /// Fixed ADU limits.
+    Manual {
+        lo: f32,
+        hi: f32,
+    },
+}
+
+impl Limits {
+    /// Compute `(lo, hi)` in ADU for `image`. NaN pixels are ignored; an
+    /// image with no finite pixel gives `(0, 1)`. `hi > lo` is not
+    /// guaranteed (a constant image gives `lo == hi`); [`LevelMap`] copes.
+    pub fn compute(&self, image: &Image) -> (f32, f32) {
+        match *self {
+            Limits::Manual { lo, hi } => (lo, hi),
+            Limits::ZScale(p) => zscale(image, &p),
+            Limits::MinMax => {
+                let mut it = image.iter().copied().filter(|v| v.is_finite());
+                match it.next() {
+                    None => (0.0, 1.0),
+                    Some(first) => it.fold((first, first), |(lo, hi), v| (lo.min(v), hi.max(v))),
+                }
+            }
+            Limits::Percentile { lo, hi } => {
+                let mut v: Vec<f32> = image.iter().copied().filter(|v| v.is_finite()).collect();
+                if v.is_empty() {
+                    return (0.0, 1.0);
+                }
+                v.sort_unstable_by(f32::total_cmp);
+                (percentile_sorted(&v, lo), percentile_sorted(&v, hi))
+            }
+        }
+    }
+}
+
+/// Linear-interpolated percentile (numpy's default) of sorted data.
+fn percentile_sorted(v: &[f32], p: f32) -> f32 {
+    let pos = (p.clamp(0.0, 100.0) as f64 / 100.0) * (v.len() - 1) as f64;
+    let i = pos.floor() as usize;
+    let f = pos - i as f64;
+    let a = v[i] as f64;
+    let b = v[(i + 1).min(v.len() - 1)] as f64;
+    (a + f * (b - a)) as f32
+}
+
+/// Parameters of IRAF's zscale, with astropy's `ZScaleInterval` defaults.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ZScaleParams {
+    /// Number of pixels sampled (evenly strided over the image).
+    pub nsamples: usize,
+    /// Scales the fitted slope: smaller contrast, wider limits.
+    pub contrast: f32,
+    /// The fit is abandoned when fewer than this fraction of samples remain.
+    pub max_reject: f32,
+    /// ... or fewer than this many.
+    pub min_npixels: usize,
+    /// Rejection threshold in standard deviations of the residuals.
+    pub krej: f32,
+    pub max_iterations: usize,
+}
+
+impl Default for ZScaleParams {
+    fn default() -> Self {
+        Self {
+            nsamples: 1000,
+            contrast: 0.25,
+            max_reject: 0.5,
+            min_npixels: 5,
+            krej: 2.5,
+            max_iterations: 5,
+        }
+    }
+}
+
+/// IRAF's zscale limits (the algorithm of IRAF `display` and astropy's
+/// `ZScaleInterval`): sample the finite pixels with an even stride, sort
+/// them, fit a straight line to value against rank with iterative k-sigma
+/// rejection (rejected samples grown by 1% of the sample count), then
+/// centre a range on the median whose half-widths follow the fitted slope
+/// divided by the contrast, clipped to the sample's min and max. If too
+/// many samples are rejected the sample min and max are returned.
+pub fn zscale(image: &Image, p: &ZScaleParams) -> (f32, f32) {
+    let finite: Vec<f32> = image.iter().copied().filter(|v| v.is_finite()).collect();
+    if finite.is_empty() {
+        return (0.0, 1.0);
+    }
+    let stride = ((finite.len() as f64 / p.nsamples.max(1) as f64).max(1.0)) as usize;
+    let mut s: Vec<f64> = finite
+        .iter()
+        .step_by(stride)
+        .take(p.nsamples.max(1))
+        .map(|&v| v as f64)
+        .collect();
+    s.sort_unstable_by(f64::total_cmp);
+    let npix = s.len();
+    let (mut vmin, mut vmax) = (s[0], s[npix - 1]);
+
+    let minpix = p
+        .min_npixels
+        .max((npix as f64 * p.max_reject as f64) as usize);
+    let ngrow = ((npix as f64 * 0.01) as usize).max(1);
+    let mut bad = vec![false; npix];
+    let mut ngood = npix;
+    let mut last_ngood = npix + 1;
+    let mut slope = 0.0;
+    for _ in 0..p.max_iterations {
+        if ngood >= last_ngood || ngood < minpix {
+            break;
+        }
+        let (a, b) = fit_line(&s, &bad);
+        slope = b;
+        // Residuals and their standard deviation over the good samples.
+        let flat: Vec<f64> = (0..npix).map(|i| s[i] - (a + b * i as f64)).collect();
+        let (mut sum, mut sum2, mut n) = (0.0, 0.0, 0.0);
+        for i in (0..npix).filter(|&i| !bad[i]) {
+            sum += flat[i];
+            sum2 += flat[i] * flat[i];
+            n += 1.0;
+        }
+        let mean = sum / n;
+        let sd = (sum2 / n - mean * mean).max(0.0).sqrt();
+        let thr = p.krej as f64 * sd;
+        for i in 0..npix {
+            if flat[i] < -thr || flat[i] > thr {
+                bad[i] = true;
+            }
+        }
+        // Grow the rejected set: a window of `ngrow` samples, placed as
+        // numpy's convolve(mode="same") places it.
+        let back = ngrow - 1 - (ngrow - 1) / 2;
+        let fwd = (ngrow - 1) / 2;
+        let grown: Vec<bool> = (0..npix)
+            .map(|i| {
+                let lo = i.saturating_sub(back);
+                let hi = (i + fwd).min(npix - 1);
+                bad[lo..=hi].iter().any(|&b| b)
+            })
+            .collect();
+        bad = grown;
+        last_ngood = ngood;
+        ngood = bad.iter().filter(|&&b| !b).count();
+    }
+    if ngood >= minpix {
+        if p.contrast > 0.0 {
+            slope /= p.contrast as f64;
+        }
+        let center = (npix - 1) / 2;
+        let median = if npix % 2 == 1 {
+            s[npix / 2]
+        } else {
+            0.5 * (s[npix / 2 - 1] + s[npix / 2])
+        };
+        vmin = vmin.max(median - (center as f64 - 1.0) * slope);
+        vmax = vmax.min(median + (npix - center) as f64 * slope);
+    }
+    (vmin as f32, vmax as f32)
+}
+
+/// Least-squares line `a + b·i` through the samples not marked bad.
+fn fit_line(s: &[f64], bad: &[bool]) -> (f64, f64) {
+    let (mut n, mut sx, mut sy, mut sxx, mut sxy) = (0.0, 0.0, 0.0, 0.0, 0.0);
+    for (i, (&y, &b)) in s.iter().zip(bad).enumerate() {
+        if !b {
+            let x = i as f64;
+            n += 1.0;
+            sx += x;
+            sy += y;
+            sxx += x * x;
+            sxy += x * y;
+        }
+    }
+    let det = n * sxx - sx * sx;
+    if n == 0.0 || det == 0.0 {
+        return (if n > 0.0 { sy / n } else { 0.0 }, 0.0);
+    }
+    let b = (n * sxy - sx * sy) / det;
+    ((sy - b * sx) / n, b)
+}
+
+/// Limits plus stretch: everything needed to turn ADU into display values.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct StretchParams {
+    pub limits: Limits,
+    pub stretch: Stretch,
+}
+
+impl Default for StretchParams {
+    /// ds9's usual first look at a faint field: zscale, linear.
+    fn default() -> Self {
+        Self {
+            limits: Limits::ZScale(ZScaleParams::default()),
+            stretch: Stretch::Linear,
+        }
+    }
+}
+
+impl StretchParams {
+    /// The normalized 0..1 image (NaN stays NaN).
+    pub fn normalize(&self, image: &Image) -> Image {
+        let (lo, hi) = self.limits.compute(image);
+        image.mapv(|v| normalize_value(v, lo, hi, self.stretch))
+    }
+}
+
+/// One ADU value to 0..1 given the limits; NaN stays NaN.
+pub fn normalize_value(v: f32, lo: f32, hi: f32, stretch: Stretch) -> f32 {
+    if v.is_nan() {
+        return f32::NAN;
+    }
+    let span = hi - lo;
+    let u = if span > 0.0 {
+        ((v - lo) / span).clamp(0.0, 1.0)
+    } else if v > lo {
+        1.0
+    } else {
+        0.0
+    };
+    stretch.forward(u).clamp(0.0, 1.0)
+}
+
+/// Quantization of a frame into `n` display levels, precomputed in ADU.
+///
+/// Level `k` (0..n) stands for the normalized value `k / (n - 1)`; a pixel
+/// gets the level nearest its stretched value. Fewer levels mean more
+/// neighbouring cells share a colour, which the terminal diff rewards.
+#[derive(Clone, Debug, PartialEq)]
+pub struct LevelMap {
+    /// ADU thresholds: a value `v` has level = number of thresholds ≤ `v`.
+    thresholds: Vec<f32>,
+    levels: u8,
+    lo: f32,
+    hi: f32,
+    stretch: Stretch,
+}
+
+impl LevelMap {
+    /// The level given to NaN pixels.
+    pub const NAN_LEVEL: u8 = u8::MAX;
+
+    /// The most levels a map may have (levels above are reserved).
+    pub const MAX_LEVELS: u8 = 250;
+
+    /// Thresholds for `levels` levels (clamped to 2..=250) over `lo..hi`.
+    pub fn new(lo: f32, hi: f32, stretch: Stretch, levels: u8) -> Self {
+        let levels = levels.clamp(2, Self::MAX_LEVELS);
+        let n1 = (levels - 1) as f32;
+        let span = hi - lo;
+        let thresholds = (0..levels - 1)
+            .map(|k| {
+                let v = (k as f32 + 0.5) / n1;
+                lo + span * stretch.inverse(v)
+            })
+            .collect();
+        Self {
+            thresholds,
+            levels,
+            lo,
+            hi,
+            stretch,
+        }
+    }
+
+    /// Compute limits for `image` and build its level map.
+    pub fn for_image(image: &Image, params: &StretchParams, levels: u8) -> Self {
+        let (lo, hi) = params.limits.compute(image);
+        Self::new(lo, hi, params.stretch, levels)
+    }
+
+    /// Number of levels.
+    pub fn levels(&self) -> u8 {
+        self.levels
+    }
+
+    /// The stretch the map was built with.
+    pub fn stretch(&self) -> Stretch {
+        self.stretch
+    }
+
+    /// The ADU limits the map was built for.
+    pub fn limits(&self) -> (f32, f32) {
+        (self.lo, self.hi)
+    }
+
+    /// The level of one ADU value (NaN → [`LevelMap::NAN_LEVEL`]).
+    #[inline]
+    pub fn level(&self, v: f32) -> u8 {
+        if v.is_nan() {
+            return Self::NAN_LEVEL;
+        }
+        if self.hi <= self.lo {
+            return if v > self.lo { self.levels - 1 } else { 0 };
+        }
+        self.thresholds.partition_point(|&t| t <= v) as u8
+    }
+
+    /// The normalized value a level stands for.
+    pub fn value(&self, level: u8) -> f32 {
+        level as f32 / (self.levels - 1) as f32
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use ndarray::Array2;
+
+    #[test]
+    fn stretches_invert() {
+        for s in [Stretch::Linear, Stretch::LOG, Stretch::ASINH, Stretch::Sqrt] {
+            for k in 0..=10 {
+                let u = k as f32 / 10.0;
+                assert!((s.inverse(s.forward(u)) - u).abs() < 1e-5, "{s:?} {u}");
+            }
+            assert!(s.forward(0.0).abs() < 1e-6 && (s.forward(1.0) - 1.0).abs() < 1e-6);
+        }
+    }
+
+    #[test]
+    fn levels_match_direct_quantization() {
+        let img = Array2::from_shape_fn((16, 16), |(y, x)| (y * 16 + x) as f32);
+        for s in [Stretch::Linear, Stretch::LOG, Stretch::ASINH] {
+            let m = LevelMap::new(10.0, 200.0, s, 24);
+            for &v in img.iter() {
+                let direct = (normalize_value(v, 10.0, 200.0, s) * 23.0).round() as u8;
+                let got = m.level(v);
+                assert!(got.abs_diff(direct) <= 1, "{s:?} v={v} {got} {direct}");
+            }
+        }
+        let m = LevelMap::new(0.0, 1.0, Stretch::Linear, 24);
+        assert_eq!(m.level(f32::NAN), LevelMap::NAN_LEVEL);
+        assert_eq!(m.level(-5.0), 0);
+        assert_eq!(m.level(5.0), 23);
+    }
+
+    #[test]
+    fn minmax_and_percentile_ignore_nan() {
+        let mut img = Array2::from_shape_fn((10, 10), |(y, x)| (y * 10 + x) as f32);
+        img[[3, 3]] = f32::NAN;
+        assert_eq!(Limits::MinMax.compute(&img), (0.0, 99.0));
+        let (lo, hi) = Limits::Percentile { lo: 0.0, hi: 50.0 }.compute(&img);
+        assert_eq!(lo, 0.0);
+        assert!((hi - 50.0).abs() < 1e-4, "{hi}");
+        let nan = Array2::from_elem((4, 4), f32::NAN);
+        assert_eq!(Limits::MinMax.compute(&nan), (0.0, 1.0));
+        assert_eq!(zscale(&nan, &ZScaleParams::default()), (0.0, 1.0));
+    }
+}
