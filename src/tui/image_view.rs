@@ -387,37 +387,71 @@ impl<'a> ImageView<'a> {
         let xs = map.pixel_ranges(w, nx, false);
         let ys = map.pixel_ranges(h, ny, true);
         let mut out = vec![OUTSIDE; w * h];
-        let single = self.view.zoom >= 1.0;
-        for (j, &(y0, y1)) in ys.iter().enumerate() {
+        let std = self.image.as_standard_layout();
+        let Some(data) = std.as_slice() else {
+            return out;
+        };
+        if self.view.zoom >= 1.0 {
+            // Each dot shows one pixel; neighbouring dots often show the same
+            // one, so look each level up once per run.
+            for j in 0..h {
+                let (y0, y1) = ys[j];
+                if y1 == y0 {
+                    continue;
+                }
+                if j > 0 && ys[j - 1] == ys[j] {
+                    out.copy_within((j - 1) * w..j * w, j * w);
+                    continue;
+                }
+                let row = &data[y0 * nx..(y0 + 1) * nx];
+                let row_out = &mut out[j * w..(j + 1) * w];
+                let mut last = (usize::MAX, OUTSIDE);
+                for (o, &(x0, x1)) in row_out.iter_mut().zip(&xs) {
+                    if x1 == x0 {
+                        continue;
+                    }
+                    if last.0 != x0 {
+                        last = (x0, self.levels.level(row[x0]));
+                    }
+                    *o = last.1;
+                }
+            }
+            return out;
+        }
+        // Binning: accumulate every image row under a dot row, per dot column.
+        let mut sum = vec![0.0f32; w];
+        let mut count = vec![0u32; w];
+        let mut max = vec![f32::NEG_INFINITY; w];
+        for j in 0..h {
+            let (y0, y1) = ys[j];
             if y1 == y0 {
                 continue;
             }
-            let row_out = &mut out[j * w..(j + 1) * w];
-            if single {
-                let row = self.image.row(y0);
-                for (o, &(x0, x1)) in row_out.iter_mut().zip(&xs) {
-                    if x1 > x0 {
-                        *o = self.levels.level(row[x0]);
+            sum.fill(0.0);
+            count.fill(0);
+            max.fill(f32::NEG_INFINITY);
+            for y in y0..y1 {
+                let row = &data[y * nx..(y + 1) * nx];
+                for (i, &(x0, x1)) in xs.iter().enumerate() {
+                    for &v in &row[x0..x1] {
+                        if !v.is_nan() {
+                            sum[i] += v;
+                            count[i] += 1;
+                            max[i] = max[i].max(v);
+                        }
                     }
                 }
-                continue;
             }
-            for (o, &(x0, x1)) in row_out.iter_mut().zip(&xs) {
+            let row_out = &mut out[j * w..(j + 1) * w];
+            for (i, o) in row_out.iter_mut().enumerate() {
+                let (x0, x1) = xs[i];
                 if x1 == x0 {
                     continue;
                 }
-                let block = self.image.slice(ndarray::s![y0..y1, x0..x1]);
-                let mut n = 0usize;
-                let (mut sum, mut max) = (0.0f64, f32::NEG_INFINITY);
-                for &v in block.iter().filter(|v| !v.is_nan()) {
-                    n += 1;
-                    sum += v as f64;
-                    max = max.max(v);
-                }
-                let v = match (n, self.view.binning) {
+                let v = match (count[i], self.view.binning) {
                     (0, _) => f32::NAN,
-                    (_, Binning::Mean) => (sum / n as f64) as f32,
-                    (_, Binning::Max) => max,
+                    (n, Binning::Mean) => sum[i] / n as f32,
+                    (_, Binning::Max) => max[i],
                 };
                 *o = self.levels.level(v);
             }
@@ -457,13 +491,18 @@ impl<'a> ImageView<'a> {
         let (w, _) = map.dot_size();
         let mono = self.lut.depth() == ColorDepth::Mono;
         let n1 = (self.levels.levels() - 1) as f32;
+        let buf_w = buf.area.width as usize;
+        let (bx, by) = (
+            (area.x - buf.area.x) as usize,
+            (area.y - buf.area.y) as usize,
+        );
         for r in 0..area.height as usize {
-            for c in 0..area.width as usize {
-                let (iu, il) = (2 * r * w + c, (2 * r + 1) * w + c);
-                let Some(cell) = buf.cell_mut((area.x + c as u16, area.y + r as u16)) else {
-                    continue;
-                };
-                let (mu, ml) = (ov[iu], ov[il]);
+            let start = (by + r) * buf_w + bx;
+            let cells = &mut buf.content[start..start + area.width as usize];
+            let (upper, lower) = (&lv[2 * r * w..], &lv[(2 * r + 1) * w..]);
+            let (ov_u, ov_l) = (&ov[2 * r * w..], &ov[(2 * r + 1) * w..]);
+            for (c, cell) in cells.iter_mut().enumerate() {
+                let (mu, ml) = (ov_u[c], ov_l[c]);
                 cell.modifier = Modifier::empty();
                 if mono {
                     cell.set_fg(Color::Reset).set_bg(Color::Reset);
@@ -479,7 +518,7 @@ impl<'a> ImageView<'a> {
                                     l as f32 / n1
                                 }
                             };
-                            let m = 0.5 * (val(lv[iu]) + val(lv[il]));
+                            let m = 0.5 * (val(upper[c]) + val(lower[c]));
                             SHADES[((m * 4.0).round() as usize).min(4)]
                         }
                     };
@@ -489,14 +528,18 @@ impl<'a> ImageView<'a> {
                 let fg = if mu > 0 {
                     self.colors.role(self.marks[mu as usize - 1].role)
                 } else {
-                    self.level_color(lv[iu])
+                    self.level_color(upper[c])
                 };
                 let bg = if ml > 0 {
                     self.colors.role(self.marks[ml as usize - 1].role)
                 } else {
-                    self.level_color(lv[il])
+                    self.level_color(lower[c])
                 };
-                cell.set_symbol("▀").set_fg(fg).set_bg(bg);
+                if cell.symbol() != "▀" {
+                    cell.set_symbol("▀");
+                }
+                cell.fg = fg;
+                cell.bg = bg;
             }
         }
     }
@@ -513,11 +556,39 @@ impl<'a> ImageView<'a> {
         let (w, _) = map.dot_size();
         let n1 = (self.levels.levels() - 1) as f32;
         let mono = self.lut.depth() == ColorDepth::Mono;
+        // Lit-dot decision per level, once per draw.
+        let nl = self.levels.levels() as usize;
+        let lit_at = |dj: usize, di: usize| -> Vec<bool> {
+            (0..nl)
+                .map(|l| {
+                    let v = l as f32 / n1;
+                    match dither {
+                        Dither::Threshold(t) => v >= t,
+                        Dither::Ordered => v > BAYER_2X4[dj][di],
+                    }
+                })
+                .collect()
+        };
+        // For each level, the braille bits of the dot positions it lights.
+        let mut lit_mask = vec![0u8; nl];
+        for (dj, bit_row) in BRAILLE_BITS.iter().enumerate() {
+            for (di, &bit) in bit_row.iter().enumerate() {
+                for (m, lit) in lit_mask.iter_mut().zip(lit_at(dj, di)) {
+                    if lit {
+                        *m |= bit;
+                    }
+                }
+            }
+        }
+        let buf_w = buf.area.width as usize;
+        let (bx, by) = (
+            (area.x - buf.area.x) as usize,
+            (area.y - buf.area.y) as usize,
+        );
         for r in 0..area.height as usize {
-            for c in 0..area.width as usize {
-                let Some(cell) = buf.cell_mut((area.x + c as u16, area.y + r as u16)) else {
-                    continue;
-                };
+            let start = (by + r) * buf_w + bx;
+            let cells = &mut buf.content[start..start + area.width as usize];
+            for (c, cell) in cells.iter_mut().enumerate() {
                 let (mut bits, mut obits, mut top_mark, mut brightest) = (0u8, 0u8, 0u16, 0u8);
                 for (dj, bit_row) in BRAILLE_BITS.iter().enumerate() {
                     for (di, &bit) in bit_row.iter().enumerate() {
@@ -527,15 +598,10 @@ impl<'a> ImageView<'a> {
                             top_mark = top_mark.max(ov[idx]);
                         }
                         let l = lv[idx];
-                        if l >= LevelMap::MAX_LEVELS {
+                        if l as usize >= nl {
                             continue;
                         }
-                        let v = l as f32 / n1;
-                        let lit = match dither {
-                            Dither::Threshold(t) => v >= t,
-                            Dither::Ordered => v > BAYER_2X4[dj][di],
-                        };
-                        if lit {
+                        if lit_mask[l as usize] & bit != 0 {
                             bits |= bit;
                             brightest = brightest.max(l);
                         }

@@ -103,8 +103,8 @@ impl Mark {
 
     /// Dots of the mark on a dot grid, given the mark centre in continuous
     /// dot coordinates (`cu`, `cv`: dot `(i, j)` spans `i..i+1`, `j..j+1`)
-    /// and the zoom in dots per image pixel. `y_up` flips the vertical
-    /// sense of asymmetric shapes (none today; kept for labels).
+    /// and the zoom in dots per image pixel. All shapes are symmetric, so
+    /// the view's orientation does not matter here.
     pub fn dots(&self, cu: f64, cv: f64, zoom: f64, out: &mut Vec<(i32, i32)>) {
         let put = |out: &mut Vec<(i32, i32)>, u: f64, v: f64| {
             out.push((u.floor() as i32, v.floor() as i32));

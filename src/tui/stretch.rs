@@ -170,13 +170,16 @@ impl Default for ZScaleParams {
 /// divided by the contrast, clipped to the sample's min and max. If too
 /// many samples are rejected the sample min and max are returned.
 pub fn zscale(image: &Image, p: &ZScaleParams) -> (f32, f32) {
-    let finite: Vec<f32> = image.iter().copied().filter(|v| v.is_finite()).collect();
-    if finite.is_empty() {
+    // astropy: stride = max(1, n_finite / nsamples), then every stride-th
+    // finite value, at most nsamples of them.
+    let n_finite = image.iter().filter(|v| v.is_finite()).count();
+    if n_finite == 0 {
         return (0.0, 1.0);
     }
-    let stride = ((finite.len() as f64 / p.nsamples.max(1) as f64).max(1.0)) as usize;
-    let mut s: Vec<f64> = finite
+    let stride = ((n_finite as f64 / p.nsamples.max(1) as f64).max(1.0)) as usize;
+    let mut s: Vec<f64> = image
         .iter()
+        .filter(|v| v.is_finite())
         .step_by(stride)
         .take(p.nsamples.max(1))
         .map(|&v| v as f64)
@@ -308,6 +311,11 @@ pub fn normalize_value(v: f32, lo: f32, hi: f32, stretch: Stretch) -> f32 {
     stretch.forward(u).clamp(0.0, 1.0)
 }
 
+/// Bins of [`LevelMap`]'s lookup table.
+const BINS: usize = 1024;
+/// A bin with a level boundary inside.
+const MIXED: u8 = u8::MAX;
+
 /// Quantization of a frame into `n` display levels, precomputed in ADU.
 ///
 /// Level `k` (0..n) stands for the normalized value `k / (n - 1)`; a pixel
@@ -317,6 +325,12 @@ pub fn normalize_value(v: f32, lo: f32, hi: f32, stretch: Stretch) -> f32 {
 pub struct LevelMap {
     /// ADU thresholds: a value `v` has level = number of thresholds ≤ `v`.
     thresholds: Vec<f32>,
+    /// A uniform table over `lo..hi`: the level of every value in bin `b`,
+    /// or [`MIXED`] when a threshold falls inside the bin (then the
+    /// thresholds are searched). Makes the per-pixel lookup O(1).
+    bins: Vec<u8>,
+    /// Bins per ADU.
+    bin_scale: f32,
     levels: u8,
     lo: f32,
     hi: f32,
@@ -335,19 +349,33 @@ impl LevelMap {
         let levels = levels.clamp(2, Self::MAX_LEVELS);
         let n1 = (levels - 1) as f32;
         let span = hi - lo;
-        let thresholds = (0..levels - 1)
+        let thresholds: Vec<f32> = (0..levels - 1)
             .map(|k| {
                 let v = (k as f32 + 0.5) / n1;
                 lo + span * stretch.inverse(v)
             })
             .collect();
-        Self {
+        let mut map = Self {
             thresholds,
+            bins: Vec::new(),
+            bin_scale: 0.0,
             levels,
             lo,
             hi,
             stretch,
+        };
+        if span > 0.0 && span.is_finite() {
+            let d = span / BINS as f32;
+            map.bins = (0..BINS)
+                .map(|b| {
+                    let a = map.search(lo + b as f32 * d);
+                    let c = map.search(lo + (b + 1) as f32 * d);
+                    if a == c { a } else { MIXED }
+                })
+                .collect();
+            map.bin_scale = BINS as f32 / span;
         }
+        map
     }
 
     /// Compute limits for `image` and build its level map.
@@ -380,6 +408,18 @@ impl LevelMap {
         if self.hi <= self.lo {
             return if v > self.lo { self.levels - 1 } else { 0 };
         }
+        if v < self.lo {
+            return 0;
+        }
+        let b = ((v - self.lo) * self.bin_scale) as usize;
+        match self.bins.get(b) {
+            Some(&l) if l != MIXED => l,
+            _ => self.search(v),
+        }
+    }
+
+    /// The number of thresholds ≤ `v`.
+    fn search(&self, v: f32) -> u8 {
         self.thresholds.partition_point(|&t| t <= v) as u8
     }
 
@@ -410,11 +450,28 @@ mod tests {
         let img = Array2::from_shape_fn((16, 16), |(y, x)| (y * 16 + x) as f32);
         for s in [Stretch::Linear, Stretch::LOG, Stretch::ASINH] {
             let m = LevelMap::new(10.0, 200.0, s, 24);
+            let reference = |v: f32| {
+                let n1 = 23.0;
+                (0..23)
+                    .filter(|&k| v >= 10.0 + 190.0 * s.inverse((k as f32 + 0.5) / n1))
+                    .count() as u8
+            };
             for &v in img.iter() {
+                assert_eq!(m.level(v), reference(v), "{s:?} v={v}");
                 let direct = (normalize_value(v, 10.0, 200.0, s) * 23.0).round() as u8;
                 let got = m.level(v);
                 assert!(got.abs_diff(direct) <= 1, "{s:?} v={v} {got} {direct}");
             }
+        }
+        for n in [2u8, 3, 5, 16, 17, 33] {
+            let m = LevelMap::new(0.0, 1.0, Stretch::Linear, n);
+            for k in 0..=200 {
+                let v = k as f32 / 200.0 * 1.2 - 0.1;
+                let direct = (v.clamp(0.0, 1.0) * (n - 1) as f32).round() as u8;
+                assert!(m.level(v).abs_diff(direct) <= 1, "n={n} v={v}");
+            }
+            assert_eq!(m.level(2.0), n - 1);
+            assert_eq!(m.level(-1.0), 0);
         }
         let m = LevelMap::new(0.0, 1.0, Stretch::Linear, 24);
         assert_eq!(m.level(f32::NAN), LevelMap::NAN_LEVEL);
