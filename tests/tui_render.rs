@@ -732,3 +732,55 @@ fn draws_are_synchronized_updates() {
     assert!(out.ends_with("\x1b[?2026l"), "{out:?}");
     assert!(out.contains("hi"));
 }
+
+#[test]
+fn bad_view_and_marks_do_not_break_a_draw() {
+    let (img, _) = scene();
+    let area = Rect::new(0, 0, 30, 12);
+    let lm = LevelMap::for_image(&img, &StretchParams::default(), 8);
+    let lut = ColorLut::new(Colormap::Grey, 8, ColorDepth::TrueColor);
+    let marks = vec![
+        Mark::candidate(Point::new(f64::NAN, 3.0), 3.0).with_label("nan"),
+        Mark::candidate(Point::new(10.0, 10.0), 1e12),
+        Mark::fiber(Point::new(f64::INFINITY, 0.0)),
+        Mark::centroid(Point::new(-1e300, 1e300)),
+    ];
+    for zoom in [0.0, -3.0, 1e-12, 1e12, f64::NAN, f64::INFINITY] {
+        for mode in [RenderMode::HalfBlock, RenderMode::BRAILLE] {
+            let view = Viewport {
+                zoom,
+                center: Point::new(f64::NAN, 2.0),
+                ..Viewport::centered(40, 48)
+            };
+            let w = ImageView::new(&img, &lm, &lut, view, mode).marks(&marks);
+            let mut buf = Buffer::empty(Rect::new(0, 0, 25, 10)); // smaller than the area
+            w.render(area, &mut buf);
+            let map = w.map(area);
+            assert!(map.view.zoom.is_finite() && map.view.zoom > 0.0);
+            let _ = map.cell_to_image(5, 5);
+        }
+    }
+    // Empty and all-NaN images.
+    let empty = Array2::<f32>::zeros((0, 0));
+    let nan = Array2::from_elem((8, 8), f32::NAN);
+    for im in [&empty, &nan] {
+        let lm = LevelMap::for_image(im, &StretchParams::default(), 8);
+        let mut buf = Buffer::empty(area);
+        ImageView::new(
+            im,
+            &lm,
+            &lut,
+            Viewport::centered(8, 8),
+            RenderMode::HalfBlock,
+        )
+        .render(area, &mut buf);
+        assert!(
+            buf.content()
+                .iter()
+                .all(|c| c.fg == Color::Reset && c.bg == Color::Reset)
+        );
+    }
+    // A stretch parameter without an inverse falls back to linear.
+    let m = LevelMap::new(0.0, 10.0, Stretch::Log { a: -1.0 }, 11);
+    assert_eq!(m.level(5.0), 5);
+}

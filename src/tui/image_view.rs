@@ -99,6 +99,11 @@ pub struct Viewport {
 }
 
 impl Viewport {
+    /// The smallest zoom drawn (1/64: a 16k-pixel image in 256 dots).
+    pub const MIN_ZOOM: f64 = 1.0 / 64.0;
+    /// The largest zoom drawn (64 dots per pixel).
+    pub const MAX_ZOOM: f64 = 64.0;
+
     /// Zoom 1 centred on an `nx`×`ny` image, ds9 orientation.
     pub fn centered(nx: usize, ny: usize) -> Self {
         Self {
@@ -135,7 +140,24 @@ pub struct ViewMap {
 }
 
 impl ViewMap {
-    pub fn new(area: Rect, mode: RenderMode, view: Viewport, image_size: (usize, usize)) -> Self {
+    /// The mapping for `view` in `area`. The zoom is clamped to
+    /// [`Viewport::MIN_ZOOM`]..=[`Viewport::MAX_ZOOM`] and a non-finite pan
+    /// point is replaced by the image centre, so any input gives a usable
+    /// view.
+    pub fn new(
+        area: Rect,
+        mode: RenderMode,
+        mut view: Viewport,
+        image_size: (usize, usize),
+    ) -> Self {
+        view.zoom = if view.zoom.is_finite() {
+            view.zoom.clamp(Viewport::MIN_ZOOM, Viewport::MAX_ZOOM)
+        } else {
+            1.0
+        };
+        if !(view.center.x.is_finite() && view.center.y.is_finite()) {
+            view.center = Viewport::centered(image_size.0, image_size.1).center;
+        }
         Self {
             area,
             mode,
@@ -391,7 +413,7 @@ impl<'a> ImageView<'a> {
         let Some(data) = std.as_slice() else {
             return out;
         };
-        if self.view.zoom >= 1.0 {
+        if map.view.zoom >= 1.0 {
             // Each dot shows one pixel; neighbouring dots often show the same
             // one, so look each level up once per run.
             for j in 0..h {
@@ -466,9 +488,12 @@ impl<'a> ImageView<'a> {
         let mut layer = vec![0u16; w * h];
         let mut dots = Vec::new();
         for (k, mark) in self.marks.iter().enumerate() {
+            if !(mark.at.x.is_finite() && mark.at.y.is_finite()) {
+                continue;
+            }
             let (cu, cv) = map.image_to_dot(mark.at);
             dots.clear();
-            mark.dots(cu, cv, self.view.zoom, &mut dots);
+            mark.dots(cu, cv, map.view.zoom, &mut dots);
             for &(i, j) in &dots {
                 if i >= 0 && j >= 0 && (i as usize) < w && (j as usize) < h {
                     layer[j as usize * w + i as usize] = (k + 1).min(u16::MAX as usize) as u16;
@@ -637,8 +662,11 @@ impl<'a> ImageView<'a> {
         let area = map.area;
         for mark in self.marks {
             let Some(label) = &mark.label else { continue };
+            if !(mark.at.x.is_finite() && mark.at.y.is_finite()) {
+                continue;
+            }
             let (cu, cv) = map.image_to_dot(mark.at);
-            let u = cu + mark.extent_dots(self.view.zoom) + 1.0;
+            let u = cu + mark.extent_dots(map.view.zoom) + 1.0;
             let (c, r) = ((u / dx as f64).ceil(), (cv / dy as f64).floor());
             if r < 0.0 || r >= area.height as f64 || c < 0.0 {
                 continue;
@@ -698,7 +726,7 @@ impl StatefulWidget for ImageView<'_> {
 impl ImageView<'_> {
     fn draw(&self, area: Rect, buf: &mut Buffer, memory: Option<&mut DotMemory>) {
         let area = area.intersection(buf.area);
-        if area.is_empty() || self.view.zoom <= 0.0 || !self.view.zoom.is_finite() {
+        if area.is_empty() {
             return;
         }
         let map = self.map(area);
@@ -707,8 +735,8 @@ impl ImageView<'_> {
             let key = MemoryKey {
                 area,
                 mode: self.mode,
-                zoom: self.view.zoom,
-                center: self.view.center,
+                zoom: map.view.zoom,
+                center: map.view.center,
                 y_up: self.view.y_up,
                 levels: self.levels.levels(),
                 stretch: self.levels.stretch().name(),

@@ -117,21 +117,21 @@ impl Mark {
                 circle(cu, cv, rr + 3.0, out);
             }
             Shape::Plus { arm } => {
-                let l = (arm * zoom).max(2.0).round() as i32;
+                let l = arm_dots(arm * zoom);
                 for k in -l..=l {
                     put(out, cu + k as f64, cv);
                     put(out, cu, cv + k as f64);
                 }
             }
             Shape::Cross { arm } => {
-                let l = (arm * zoom).max(2.0).round() as i32;
+                let l = arm_dots(arm * zoom);
                 for k in -l..=l {
                     put(out, cu + k as f64, cv + k as f64);
                     put(out, cu + k as f64, cv - k as f64);
                 }
             }
             Shape::Diamond { r } => {
-                let l = (r * zoom).max(2.0).round() as i32;
+                let l = arm_dots(r * zoom);
                 for k in 0..l {
                     let (a, b) = (k as f64, (l - k) as f64);
                     put(out, cu + a, cv - b);
@@ -154,10 +154,24 @@ impl Mark {
     }
 }
 
+/// The most dots one mark may produce.
+const MAX_SAMPLES: usize = 1 << 14;
+
+/// Arm length in dots, at least 2, capped.
+fn arm_dots(len: f64) -> i32 {
+    if len.is_finite() {
+        len.clamp(2.0, MAX_SAMPLES as f64 / 4.0).round() as i32
+    } else {
+        2
+    }
+}
+
 /// Dots of a circle of radius `r` dots around (`cu`, `cv`), sampled densely
 /// enough (≥ 1.5 samples per dot of circumference) to leave no gaps.
 fn circle(cu: f64, cv: f64, r: f64, out: &mut Vec<(i32, i32)>) {
-    let n = ((std::f64::consts::TAU * r * 1.5).ceil() as usize).max(12);
+    // Capped so an absurd radius cannot stall a draw (such a circle is far
+    // larger than any terminal anyway).
+    let n = ((std::f64::consts::TAU * r * 1.5).ceil() as usize).clamp(12, MAX_SAMPLES);
     let mut last = None;
     for k in 0..n {
         let th = std::f64::consts::TAU * k as f64 / n as f64;

@@ -37,6 +37,25 @@ impl Stretch {
     /// astropy's default asinh softening.
     pub const ASINH: Stretch = Stretch::Asinh { b: 0.1 };
 
+    /// Whether the parameters define a monotonic map of 0..1 onto 0..1
+    /// (`a > 0`, `b > 0`, finite).
+    pub fn is_valid(self) -> bool {
+        match self {
+            Stretch::Linear | Stretch::Sqrt => true,
+            Stretch::Log { a } => a.is_finite() && a > 0.0,
+            Stretch::Asinh { b } => b.is_finite() && b > 0.0,
+        }
+    }
+
+    /// This stretch, or linear when its parameters are not valid.
+    pub fn or_linear(self) -> Stretch {
+        if self.is_valid() {
+            self
+        } else {
+            Stretch::Linear
+        }
+    }
+
     /// Map `u` in 0..1 (already clipped) to 0..1.
     pub fn forward(self, u: f32) -> f32 {
         match self {
@@ -308,7 +327,7 @@ pub fn normalize_value(v: f32, lo: f32, hi: f32, stretch: Stretch) -> f32 {
     } else {
         0.0
     };
-    stretch.forward(u).clamp(0.0, 1.0)
+    stretch.or_linear().forward(u).clamp(0.0, 1.0)
 }
 
 /// Bins of [`LevelMap`]'s lookup table.
@@ -349,6 +368,7 @@ impl LevelMap {
         let levels = levels.clamp(2, Self::MAX_LEVELS);
         let n1 = (levels - 1) as f32;
         let span = hi - lo;
+        let stretch = stretch.or_linear();
         let thresholds: Vec<f32> = (0..levels - 1)
             .map(|k| {
                 let v = (k as f32 + 0.5) / n1;
