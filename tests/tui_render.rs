@@ -784,3 +784,157 @@ fn bad_view_and_marks_do_not_break_a_draw() {
     let m = LevelMap::new(0.0, 10.0, Stretch::Log { a: -1.0 }, 11);
     assert_eq!(m.level(5.0), 5);
 }
+
+#[test]
+fn zoom_about_keeps_the_anchor_and_pan_follows_the_screen() {
+    let area = Rect::new(0, 0, 60, 20);
+    let mode = RenderMode::HalfBlock;
+    let mut v = Viewport::centered(100, 80);
+    let anchor = Point::new(70.0, 20.0);
+    let before = ViewMap::new(area, mode, v, (100, 80)).image_to_dot(anchor);
+    v.zoom_about(3.0, anchor);
+    assert_eq!(v.zoom, 3.0);
+    let after = ViewMap::new(area, mode, v, (100, 80)).image_to_dot(anchor);
+    assert!((before.0 - after.0).abs() < 1e-9 && (before.1 - after.1).abs() < 1e-9);
+    v.zoom_in();
+    assert_eq!(v.zoom, 6.0);
+    v.zoom_out();
+    v.zoom_out();
+    assert_eq!(v.zoom, 1.5);
+    for _ in 0..20 {
+        v.zoom_in();
+    }
+    assert_eq!(v.zoom, Viewport::MAX_ZOOM);
+    // Pan one cell right and one down: the content moves left and up, so
+    // the point that was one cell right/down is now at the old position.
+    let mut v = Viewport::centered(100, 80);
+    for y_up in [true, false] {
+        v.y_up = y_up;
+        let m0 = ViewMap::new(area, mode, v, (100, 80));
+        let target = m0.cell_to_image(31, 11).unwrap();
+        let mut w = v;
+        w.pan_cells(1, 1, mode);
+        let m1 = ViewMap::new(area, mode, w, (100, 80));
+        assert!(
+            m1.cell_to_image(30, 10).unwrap().dist(target) < 1e-9,
+            "y_up {y_up}"
+        );
+    }
+}
+
+#[test]
+fn the_terminal_shows_what_the_buffer_holds() {
+    // Play the bytes of a live sequence (conditional replenishment on)
+    // into a terminal emulator: after each frame the emulated screen must
+    // equal the widget's own rendering of what the memory kept.
+    use ratatui::Terminal;
+    use ratatui::backend::CrosstermBackend;
+    use smfcouple::tui::image_view::DotMemory;
+    use std::sync::{Arc, Mutex};
+    #[derive(Clone, Default)]
+    struct Sink(Arc<Mutex<Vec<u8>>>);
+    impl std::io::Write for Sink {
+        fn write(&mut self, b: &[u8]) -> std::io::Result<usize> {
+            self.0.lock().unwrap().extend_from_slice(b);
+            Ok(b.len())
+        }
+        fn flush(&mut self) -> std::io::Result<()> {
+            Ok(())
+        }
+    }
+    let (w, h) = (48u16, 16u16);
+    let area = Rect::new(0, 0, w, h);
+    let sink = Sink::default();
+    let mut term = Terminal::with_options(
+        CrosstermBackend::new(sink.clone()),
+        ratatui::TerminalOptions {
+            viewport: ratatui::Viewport::Fixed(area),
+        },
+    )
+    .unwrap();
+    let nz = |n: u16| std::num::NonZeroU16::new(n).unwrap();
+    let mut vt = vt100::Parser::new(nz(h), nz(w), 0);
+    let mut memory = DotMemory::new(DEFAULT_DEADBAND);
+    let lut = ColorLut::new(Colormap::Viridis, 24, ColorDepth::TrueColor);
+    for (k, mode) in [
+        RenderMode::HalfBlock,
+        RenderMode::HalfBlock,
+        RenderMode::BRAILLE,
+        RenderMode::BRAILLE,
+    ]
+    .into_iter()
+    .enumerate()
+    {
+        let img = camera_frame(
+            64,
+            48,
+            50 + k as u64,
+            5.0,
+            &[(20.0 + k as f64, 30.0, 900.0)],
+        );
+        let lm = LevelMap::for_image(&img, &StretchParams::default(), 24);
+        let view = Viewport::fit(64, 48, area, mode);
+        let marks = [Mark::candidate(Point::new(20.0 + k as f64, 30.0), 3.0).with_label("0")];
+        let widget = ImageView::new(&img, &lm, &lut, view, mode).marks(&marks);
+        let mut expected = Buffer::empty(area);
+        draw_synchronized(&mut term, |f| {
+            f.render_stateful_widget(widget, f.area(), &mut memory);
+            expected = f.buffer_mut().clone();
+        })
+        .unwrap();
+        vt.process(&std::mem::take(&mut *sink.0.lock().unwrap()));
+        let to_vt = |c: Color| match c {
+            Color::Reset => vt100::Color::Default,
+            Color::Rgb(r, g, b) => vt100::Color::Rgb(r, g, b),
+            Color::Indexed(i) => vt100::Color::Idx(i),
+            other => panic!("unexpected colour {other:?}"),
+        };
+        for y in 0..h {
+            for x in 0..w {
+                let want = &expected[(x, y)];
+                let got = vt.screen().cell(y, x).unwrap();
+                // A cell never written reads "", one written blank " ".
+                let got_sym = if got.contents().is_empty() {
+                    " "
+                } else {
+                    got.contents()
+                };
+                assert_eq!(got_sym, want.symbol(), "frame {k} cell ({x},{y})");
+                assert_eq!(got.fgcolor(), to_vt(want.fg), "frame {k} fg ({x},{y})");
+                assert_eq!(got.bgcolor(), to_vt(want.bg), "frame {k} bg ({x},{y})");
+            }
+        }
+    }
+}
+
+/// Every mark on a dark, flat field, so the shapes read directly.
+fn render_marks(mode: RenderMode) -> Buffer {
+    let img = Array2::<f32>::zeros((24, 36));
+    let area = Rect::new(0, 0, 36, 12);
+    let lm = LevelMap::new(0.0, 1.0, Stretch::Linear, 8);
+    let lut = ColorLut::new(Colormap::Grey, 8, ColorDepth::TrueColor);
+    let marks = [
+        Mark::candidate(Point::new(7.0, 12.0), 4.0).with_label("0"),
+        Mark::selection(Point::new(7.0, 12.0), 4.0),
+        Mark::centroid(Point::new(7.0, 12.0)),
+        Mark::reference(Point::new(21.0, 17.0), 2.5),
+        Mark::fiber(Point::new(21.0, 7.0)),
+        Mark::companion(Point::new(31.0, 12.0)).with_label("B"),
+    ];
+    let view = Viewport::fit(36, 24, area, mode);
+    let mut buf = Buffer::empty(area);
+    ImageView::new(&img, &lm, &lut, view, mode)
+        .marks(&marks)
+        .colors(Theme::default().overlay_colors())
+        .render(area, &mut buf);
+    buf
+}
+
+#[test]
+fn snapshot_marks() {
+    let hb = render_marks(RenderMode::HalfBlock);
+    insta::assert_snapshot!("marks_half_block_styles", buffer_style_map(&hb));
+    let br = render_marks(RenderMode::BRAILLE);
+    insta::assert_snapshot!("marks_braille_text", buffer_text(&br));
+    insta::assert_snapshot!("marks_braille_styles", buffer_style_map(&br));
+}

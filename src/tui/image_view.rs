@@ -114,6 +114,40 @@ impl Viewport {
         }
     }
 
+    /// Zoom by `factor` keeping image position `anchor` where it is on
+    /// screen (the pan point moves towards it), e.g. a mouse-wheel zoom at
+    /// the pointer. The zoom stays within the drawable range.
+    pub fn zoom_about(&mut self, factor: f64, anchor: Point) {
+        if !(factor.is_finite() && factor > 0.0) {
+            return;
+        }
+        let old = self.zoom;
+        let new = (old * factor).clamp(Self::MIN_ZOOM, Self::MAX_ZOOM);
+        // anchor − centre scales by old/new so the anchor keeps its dot.
+        let k = old / new;
+        self.center = anchor + (self.center - anchor) * k;
+        self.zoom = new;
+    }
+
+    /// The next zoom step up (×2; powers of two keep pixels on whole dots).
+    pub fn zoom_in(&mut self) {
+        self.zoom_about(2.0, self.center);
+    }
+
+    /// The next zoom step down (÷2).
+    pub fn zoom_out(&mut self) {
+        self.zoom_about(0.5, self.center);
+    }
+
+    /// Pan by a number of terminal cells, right and down on screen (the
+    /// arrow keys), whatever the orientation.
+    pub fn pan_cells(&mut self, right: i32, down: i32, mode: RenderMode) {
+        let (dx, dy) = mode.dots_per_cell();
+        self.center.x += right as f64 * dx as f64 / self.zoom;
+        let dy_img = down as f64 * dy as f64 / self.zoom;
+        self.center.y += if self.y_up { -dy_img } else { dy_img };
+    }
+
     /// The largest zoom at which the whole image fits the area.
     pub fn fit(nx: usize, ny: usize, area: Rect, mode: RenderMode) -> Self {
         let (dx, dy) = mode.dots_per_cell();
@@ -666,9 +700,16 @@ impl<'a> ImageView<'a> {
                 continue;
             }
             let (cu, cv) = map.image_to_dot(mark.at);
-            let u = cu + mark.extent_dots(map.view.zoom) + 1.0;
-            let (c, r) = ((u / dx as f64).ceil(), (cv / dy as f64).floor());
-            if r < 0.0 || r >= area.height as f64 || c < 0.0 {
+            // Right of the mark and of a selection ring around it; left of
+            // it when the label would not fit.
+            let reach = mark.extent_dots(map.view.zoom) + 4.0;
+            let len = label.chars().count() as f64;
+            let mut c = ((cu + reach) / dx as f64).ceil();
+            if c + len > area.width as f64 {
+                c = ((cu - reach) / dx as f64).floor() - len + 1.0;
+            }
+            let r = (cv / dy as f64).floor();
+            if !(r >= 0.0 && r < area.height as f64 && c >= 0.0 && c < area.width as f64) {
                 continue;
             }
             let fg = if self.lut.depth() == ColorDepth::Mono {

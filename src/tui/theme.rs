@@ -19,7 +19,7 @@
 //! naming the file and the key. NO_COLOR is passed in as a flag and selects
 //! the monochrome theme.
 
-use crate::tui::colormap::{ColorDepth, Colormap, nearest_xterm256};
+use crate::tui::colormap::{ColorDepth, ColorLut, Colormap, nearest_xterm256};
 use crate::tui::overlay::{OverlayColors, Role};
 use ratatui::style::Color;
 use serde::Deserialize;
@@ -398,6 +398,16 @@ impl Theme {
         } else {
             ColorDepth::Indexed256
         }
+    }
+
+    /// The image colour table for this theme's colormap (or `cmap`), at
+    /// `levels` levels, for a terminal with or without true colour.
+    pub fn lut(&self, cmap: Option<Colormap>, levels: u8, truecolor: bool) -> ColorLut {
+        ColorLut::new(
+            cmap.unwrap_or(self.colormap),
+            levels,
+            self.color_depth(truecolor),
+        )
     }
 
     /// The theme with every RGB slot replaced by its nearest xterm-256
