@@ -696,6 +696,32 @@ fn bandwidth_per_new_frame() {
     };
     let r = probe(&a, &b, &setup).unwrap();
     assert!(r.first > 20 * 10 * 3 && r.next > 0, "{r:?}");
+    // The two-frame probe at the defaults agrees with the sequence figures.
+    let stars = [
+        (80.3, 100.6, 3000.0),
+        (150.0, 60.2, 1500.0),
+        (190.4, 170.5, 800.0),
+    ];
+    let (a, b) = (
+        camera_frame(256, 256, 11, 5.0, &stars),
+        camera_frame(256, 256, 12, 5.0, &stars),
+    );
+    let r = probe(
+        &a,
+        &b,
+        &ProbeSetup::defaults((160, 48), RenderMode::HalfBlock),
+    )
+    .unwrap();
+    eprintln!("  probe(prev, next), half-block defaults: {r:?}");
+    assert!(r.next <= 60_000, "{r:?}");
+    let r = probe(
+        &a,
+        &b,
+        &ProbeSetup::defaults((160, 48), RenderMode::BRAILLE),
+    )
+    .unwrap();
+    eprintln!("  probe(prev, next), braille defaults: {r:?}");
+    assert!(r.next <= 25_000, "{r:?}");
 }
 
 #[test]

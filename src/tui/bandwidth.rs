@@ -4,8 +4,27 @@
 //! crossterm re-sends a colour only when it differs from the previous
 //! cell's. [`probe`] renders two frames through a real `CrosstermBackend`
 //! into a byte counter and reports the bytes of the second draw: what one
-//! new camera frame costs an SSH link. Every draw is wrapped in a
-//! synchronized update (DEC mode 2026) so slow links do not tear.
+//! new camera frame costs an SSH link; [`probe_sequence`] does the same
+//! over a sequence. Every draw is wrapped in a synchronized update (DEC
+//! mode 2026) so slow links do not tear.
+//!
+//! Measured (tests/tui_render.rs) at 160×48 cells on noisy 256×256 frames
+//! (σ = 5 ADU, three stars), zoom to fit, grey, true colour, bytes per new
+//! frame, mean / max over nine frames:
+//!
+//! | setting                                   |   mean |    max |
+//! |-------------------------------------------|-------:|-------:|
+//! | half-block, zscale, defaults (deadband 3) | 14 905 | 30 640 |
+//! | same, 256 colours                         | 10 590 | 21 123 |
+//! | half-block, zscale, exact (deadband 0)    |143 959 |155 928 |
+//! | half-block, min/max + asinh, exact        | 44 218 | 71 211 |
+//! | braille, zscale, threshold 0.6, defaults  |  9 563 | 12 622 |
+//! | braille, zscale, threshold 0.6, exact     | 10 856 | 14 268 |
+//! | braille, zscale, ordered dither, exact    | 93 067 | 94 160 |
+//!
+//! A noisy sky under zscale changes nearly every cell each frame; the
+//! deadband of [`DotMemory`] (keep a dot's level until it moves by more
+//! than 3 of 24 levels) is what brings half-block under 60 KB.
 
 use crate::core::frame::Image;
 use crate::tui::colormap::ColorLut;
@@ -71,6 +90,25 @@ pub struct ProbeSetup {
     pub marks: Vec<Mark>,
     /// Conditional-replenishment deadband in levels (0: exact frames).
     pub deadband: u8,
+}
+
+impl ProbeSetup {
+    /// The default display settings (zscale, grey, 24 levels, deadband 3,
+    /// zoom to fit, no marks) at `size` in `mode`.
+    pub fn defaults(size: (u16, u16), mode: RenderMode) -> Self {
+        use crate::tui::colormap::{ColorDepth, Colormap};
+        use crate::tui::image_view::{DEFAULT_DEADBAND, DEFAULT_LEVELS};
+        Self {
+            size,
+            mode,
+            stretch: StretchParams::default(),
+            lut: ColorLut::new(Colormap::Grey, DEFAULT_LEVELS, ColorDepth::TrueColor),
+            levels: DEFAULT_LEVELS,
+            view: None,
+            marks: Vec::new(),
+            deadband: DEFAULT_DEADBAND,
+        }
+    }
 }
 
 /// Bytes sent for each draw.

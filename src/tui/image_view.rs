@@ -43,8 +43,10 @@ pub enum RenderMode {
 pub const DEFAULT_LEVELS: u8 = 24;
 
 /// Default [`DotMemory`] deadband, in levels, for live views: with the
-/// defaults a new 256×256 noisy frame costs ≈ 10–20 KB in half-block at
-/// 160×48 (see `bandwidth`), where an exact redraw costs ≈ 145 KB.
+/// defaults (zscale, 24 levels) a new noisy 256×256 frame fitted into
+/// 160×48 half-block cells costs about 15 KB on average (31 KB at most
+/// over ten frames), where an exact redraw costs about 145 KB; see
+/// [`crate::tui::bandwidth`].
 pub const DEFAULT_DEADBAND: u8 = 3;
 
 impl RenderMode {

@@ -11,6 +11,13 @@
 //! - [`bandwidth`]: bytes sent to the terminal per new frame; synchronized
 //!   draws.
 //! - [`style_map`]: a text picture of a buffer's colours, for snapshots.
+//!
+//! A frame is drawn in three steps, each reusable: [`stretch::LevelMap`]
+//! (limits and stretch, once per frame), [`colormap::ColorLut`] (once per
+//! colormap or theme change), and [`image_view::ImageView`] (per draw,
+//! with a [`image_view::DotMemory`] carried across draws in a live view).
+//! The image is shown as ds9 shows it, row 0 at the bottom, unless
+//! [`image_view::Viewport::y_up`] is turned off.
 
 pub mod bandwidth;
 pub mod colormap;
