@@ -964,3 +964,20 @@ fn snapshot_marks() {
     insta::assert_snapshot!("marks_braille_text", buffer_text(&br));
     insta::assert_snapshot!("marks_braille_styles", buffer_style_map(&br));
 }
+
+#[test]
+fn a_colour_table_of_another_size_is_resampled() {
+    let img = Array2::from_shape_fn((4, 5), |(_, x)| x as f32);
+    let lm = LevelMap::new(0.0, 4.0, Stretch::Linear, 5);
+    let lut = ColorLut::new(Colormap::Grey, 3, ColorDepth::TrueColor); // 0, 128, 255
+    let area = Rect::new(0, 0, 5, 2);
+    let view = Viewport {
+        y_up: false,
+        ..Viewport::centered(5, 4)
+    };
+    let mut buf = Buffer::empty(area);
+    ImageView::new(&img, &lm, &lut, view, RenderMode::HalfBlock).render(area, &mut buf);
+    let row: Vec<Color> = (0..5).map(|x| buf[(x, 0)].fg).collect();
+    let g = |v| Color::Rgb(v, v, v);
+    assert_eq!(row, [g(0), g(128), g(128), g(255), g(255)]);
+}

@@ -378,7 +378,8 @@ pub struct ImageView<'a> {
     pub image: &'a Image,
     /// Display quantization for this frame (limits and stretch).
     pub levels: &'a LevelMap,
-    /// One colour per level.
+    /// One colour per level (resampled if its size differs from the
+    /// number of levels).
     pub lut: &'a ColorLut,
     pub view: Viewport,
     pub mode: RenderMode,
@@ -539,12 +540,24 @@ impl<'a> ImageView<'a> {
         layer
     }
 
-    fn level_color(&self, level: u8) -> Color {
-        if level >= LevelMap::MAX_LEVELS {
-            self.colors.background
-        } else {
-            self.lut.get(level)
+    /// The colour of every level, plus the background for NaN and off-image
+    /// dots, indexed by level (any index past the levels is background). A
+    /// table with a different number of colours than levels is resampled.
+    fn palette(&self) -> [Color; 256] {
+        let mut pal = [self.colors.background; 256];
+        let n = self.levels.levels() as usize;
+        let m = self.lut.len();
+        for (l, p) in pal.iter_mut().enumerate().take(n) {
+            if m > 0 {
+                let k = if m == n {
+                    l
+                } else {
+                    (l * (m - 1) + (n - 1) / 2) / (n - 1)
+                };
+                *p = self.lut.get(k as u8);
+            }
         }
+        pal
     }
 
     fn render_half_block(&self, map: &ViewMap, buf: &mut Buffer, lv: &[u8], ov: &[u16]) {
@@ -552,6 +565,7 @@ impl<'a> ImageView<'a> {
         let (w, _) = map.dot_size();
         let mono = self.lut.depth() == ColorDepth::Mono;
         let n1 = (self.levels.levels() - 1) as f32;
+        let pal = self.palette();
         let buf_w = buf.area.width as usize;
         let (bx, by) = (
             (area.x - buf.area.x) as usize,
@@ -589,12 +603,12 @@ impl<'a> ImageView<'a> {
                 let fg = if mu > 0 {
                     self.colors.role(self.marks[mu as usize - 1].role)
                 } else {
-                    self.level_color(upper[c])
+                    pal[upper[c] as usize]
                 };
                 let bg = if ml > 0 {
                     self.colors.role(self.marks[ml as usize - 1].role)
                 } else {
-                    self.level_color(lower[c])
+                    pal[lower[c] as usize]
                 };
                 if cell.symbol() != "▀" {
                     cell.set_symbol("▀");
@@ -617,6 +631,7 @@ impl<'a> ImageView<'a> {
         let (w, _) = map.dot_size();
         let n1 = (self.levels.levels() - 1) as f32;
         let mono = self.lut.depth() == ColorDepth::Mono;
+        let pal = self.palette();
         // Lit-dot decision per level, once per draw.
         let nl = self.levels.levels() as usize;
         let lit_at = |dj: usize, di: usize| -> Vec<bool> {
@@ -649,22 +664,28 @@ impl<'a> ImageView<'a> {
         for r in 0..area.height as usize {
             let start = (by + r) * buf_w + bx;
             let cells = &mut buf.content[start..start + area.width as usize];
+            let lv_rows: [&[u8]; 4] =
+                std::array::from_fn(|dj| &lv[(4 * r + dj) * w..(4 * r + dj + 1) * w]);
+            let ov_rows: [&[u16]; 4] =
+                std::array::from_fn(|dj| &ov[(4 * r + dj) * w..(4 * r + dj + 1) * w]);
             for (c, cell) in cells.iter_mut().enumerate() {
                 let (mut bits, mut obits, mut top_mark, mut brightest) = (0u8, 0u8, 0u16, 0u8);
                 for (dj, bit_row) in BRAILLE_BITS.iter().enumerate() {
-                    for (di, &bit) in bit_row.iter().enumerate() {
-                        let idx = (4 * r + dj) * w + 2 * c + di;
-                        if ov[idx] > 0 {
+                    let (lrow, orow) = (
+                        &lv_rows[dj][2 * c..2 * c + 2],
+                        &ov_rows[dj][2 * c..2 * c + 2],
+                    );
+                    for di in 0..2 {
+                        let bit = bit_row[di];
+                        let o = orow[di];
+                        if o > 0 {
                             obits |= bit;
-                            top_mark = top_mark.max(ov[idx]);
+                            top_mark = top_mark.max(o);
                         }
-                        let l = lv[idx];
-                        if l as usize >= nl {
-                            continue;
-                        }
-                        if lit_mask[l as usize] & bit != 0 {
+                        let l = lrow[di] as usize;
+                        if l < nl && lit_mask[l] & bit != 0 {
                             bits |= bit;
-                            brightest = brightest.max(l);
+                            brightest = brightest.max(l as u8);
                         }
                     }
                 }
@@ -682,7 +703,7 @@ impl<'a> ImageView<'a> {
                     let fg = if mono {
                         Color::Reset
                     } else {
-                        self.lut.get(brightest)
+                        pal[brightest as usize]
                     };
                     cell.set_char(braille(bits)).set_fg(fg);
                 } else {
