@@ -18,7 +18,7 @@ use smfcouple::tui::image_view::{
 use smfcouple::tui::overlay::Mark;
 use smfcouple::tui::stretch::{LevelMap, Limits, Stretch, StretchParams, ZScaleParams, zscale};
 use smfcouple::tui::style_map::{buffer_style_map, buffer_text};
-use smfcouple::tui::theme::{SLOT_NAMES, Theme, ThemeError, user_theme_dir};
+use smfcouple::tui::theme::{SLOT_NAMES, Theme, ThemeError, no_color_requested, user_theme_dir};
 
 // ---------------------------------------------------------------- images
 
@@ -552,6 +552,9 @@ fn user_themes_override_and_no_color_gives_monochrome() {
         Some(std::path::PathBuf::from("/home/u/.config/smfcouple/themes"))
     );
     assert_eq!(user_theme_dir(None, None), None);
+    assert!(no_color_requested(Some("1")));
+    assert!(!no_color_requested(Some("")));
+    assert!(!no_color_requested(None));
 }
 
 // ---------------------------------------------------------------- bandwidth

@@ -169,6 +169,15 @@ pub fn xterm256_rgb(index: u8) -> Option<(u8, u8, u8)> {
     }
 }
 
+/// Whether `COLORTERM` (passed in by the caller) announces 24-bit colour
+/// (`truecolor` or `24bit`, as terminals set it).
+pub fn truecolor_from_colorterm(colorterm: Option<&str>) -> bool {
+    colorterm.is_some_and(|v| {
+        let v = v.to_ascii_lowercase();
+        v == "truecolor" || v == "24bit"
+    })
+}
+
 /// What colours the terminal can show.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 pub enum ColorDepth {
@@ -240,6 +249,14 @@ mod tests {
         assert_eq!(Colormap::Viridis.rgb(0.5), (33, 145, 140));
         assert_eq!(Colormap::Inferno.rgb(1.0), (252, 255, 164));
         assert_eq!(Colormap::Inferno.rgb(f32::NAN), (0, 0, 4));
+    }
+
+    #[test]
+    fn colorterm() {
+        assert!(truecolor_from_colorterm(Some("truecolor")));
+        assert!(truecolor_from_colorterm(Some("24bit")));
+        assert!(!truecolor_from_colorterm(Some("")));
+        assert!(!truecolor_from_colorterm(None));
     }
 
     #[test]

@@ -693,6 +693,10 @@ impl<'a> ImageView<'a> {
                 cell.modifier = Modifier::empty();
                 if obits != 0 {
                     let role = self.marks[top_mark as usize - 1].role;
+                    // The selection ring also stands out without colour.
+                    if role == crate::tui::overlay::Role::Selection {
+                        cell.modifier = Modifier::BOLD;
+                    }
                     let fg = if mono {
                         Color::Reset
                     } else {

@@ -519,6 +519,12 @@ impl Default for Theme {
     }
 }
 
+/// Whether NO_COLOR asks for no colour: set and not empty (no-color.org).
+/// The caller passes the variable's value in.
+pub fn no_color_requested(no_color: Option<&str>) -> bool {
+    no_color.is_some_and(|v| !v.is_empty())
+}
+
 /// The user theme directory, `$XDG_CONFIG_HOME/smfcouple/themes`, else
 /// `$HOME/.config/smfcouple/themes`. The caller passes the environment
 /// values in so this stays a pure function.
