@@ -83,7 +83,7 @@ fn camera_frame(nx: usize, ny: usize, seed: u64, noise: f64, stars: &[(f64, f64,
 
 #[test]
 fn zscale_matches_astropy() {
-    // Reference values: astropy.visualization.ZScaleInterval (astropy 7)
+    // Reference values: astropy.visualization.ZScaleInterval (astropy 8.0)
     // on the same float32 images.
     let p = ZScaleParams::default();
     let cases = [
