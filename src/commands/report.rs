@@ -44,6 +44,7 @@ fn fig1_images(seed: u64) -> (Array2<f32>, Array2<f32>, f64, f64) {
             r0: d / t.d_over_r0,
             l0: setup.l0_over_d * d,
             subharmonics: setup.subharmonics,
+            highpass: 0.0,
         },
         seed,
     );

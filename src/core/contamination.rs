@@ -226,6 +226,7 @@ pub fn contamination(
         r0: d / setup.d_over_r0_ao,
         l0: setup.l0_over_d * d,
         subharmonics: true,
+        highpass: 0.0,
     };
     let w = setup.mfd / 2.0;
     let one = |r: usize| -> Vec<f64> {
