@@ -189,3 +189,42 @@ fn bad_images_are_refused_with_the_pixel_named() {
     let det = smfcouple::core::detect::detect(&img, &LogParams::default(), Some(&mut hot)).unwrap();
     assert_eq!(det.hot_pixels, vec![(5, 3)]);
 }
+
+#[test]
+fn the_fast_path_equals_the_exact_path() {
+    // Low thresholds on noisy frames put thousands of peaks and many
+    // near-ties through the single-precision screen and its exact fallback.
+    use smfcouple::core::detect::blob_log_exact;
+    let mut r = synth::rng(42);
+    let spots: Vec<synth::Spot> = (0..30)
+        .map(|i| synth::Spot {
+            x: 8.0 + (i * 37 % 180) as f64 * 1.3,
+            y: 8.0 + (i * 53 % 170) as f64 * 1.4,
+            flux: 500.0 + 300.0 * i as f64,
+            fwhm: 2.0 + 0.15 * i as f64,
+        })
+        .collect();
+    let noisy = synth::frame(250, 243, &spots, 1000.0, 20.0, &mut r);
+    let frames = [
+        read_frame("single_0.fits"),
+        read_frame("binary_0.fits"),
+        noisy,
+    ];
+    for (fi, img) in frames.iter().enumerate() {
+        for (thr, log_scale) in [(3.0, false), (6.0, true), (30.0, false)] {
+            let p = LogParams {
+                threshold: thr,
+                log_scale,
+                min_sigma: 0.8,
+                max_sigma: 7.0,
+                num_sigma: 12,
+                ..LogParams::default()
+            };
+            let fast = blob_log(img, &p).unwrap();
+            let exact = blob_log_exact(img, &p).unwrap();
+            assert_eq!(fast, exact, "frame {fi}, threshold {thr}");
+            assert!(!fast.is_empty());
+            println!("frame {fi}, threshold {thr}: {} blobs", fast.len());
+        }
+    }
+}

@@ -256,17 +256,75 @@ pub(crate) fn reflect(i: isize, n: usize) -> usize {
     }
 }
 
+/// Accumulator types of the 1-D passes: `f64` reproduces scipy exactly,
+/// `f32` is the fast path (twice the lanes), whose error [`fast_tolerance`]
+/// bounds.
+pub(crate) trait Lane:
+    Copy + Default + Send + Sync + std::ops::Add<Output = Self> + std::ops::Mul<Output = Self>
+{
+    fn from_f32(v: f32) -> Self;
+    fn from_f64(v: f64) -> Self;
+    fn to_f32(self) -> f32;
+}
+
+impl Lane for f64 {
+    #[inline(always)]
+    fn from_f32(v: f32) -> Self {
+        v as f64
+    }
+    #[inline(always)]
+    fn from_f64(v: f64) -> Self {
+        v
+    }
+    #[inline(always)]
+    fn to_f32(self) -> f32 {
+        self as f32
+    }
+}
+
+impl Lane for f32 {
+    #[inline(always)]
+    fn from_f32(v: f32) -> Self {
+        v
+    }
+    #[inline(always)]
+    fn from_f64(v: f64) -> Self {
+        v as f32
+    }
+    #[inline(always)]
+    fn to_f32(self) -> f32 {
+        self
+    }
+}
+
+/// Kernel weights in the accumulator type.
+struct Weights<T> {
+    r: usize,
+    g0: Vec<T>,
+    g2: Vec<T>,
+}
+
+impl<T: Lane> Weights<T> {
+    fn new(k: &Kernels) -> Self {
+        Self {
+            r: k.r,
+            g0: k.g0.iter().map(|&w| T::from_f64(w)).collect(),
+            g2: k.g2.iter().map(|&w| T::from_f64(w)).collect(),
+        }
+    }
+}
+
 /// Scratch buffers for one thread's scales.
-struct Scratch {
+struct Scratch<T> {
     /// Vertical passes: order-0 and order-2 along rows (float32 as scipy
     /// stores them).
     v0: Vec<f32>,
     v2: Vec<f32>,
-    pad0: Vec<f64>,
-    pad2: Vec<f64>,
+    pad0: Vec<T>,
+    pad2: Vec<T>,
 }
 
-impl Scratch {
+impl<T: Lane> Scratch<T> {
     fn new(nx: usize, ny: usize) -> Self {
         Self {
             v0: vec![0.0; nx * ny],
@@ -278,36 +336,43 @@ impl Scratch {
 }
 
 /// `−σ²∇²G∗I` for one σ on a row-major `nx × ny` image, scipy's way
-/// ('reflect' border at the image edges).
+/// ('reflect' border at the image edges), exactly.
 pub(crate) fn log_response(img: &[f32], nx: usize, ny: usize, sigma: f32) -> Vec<f32> {
-    let mut scratch = Scratch::new(nx, ny);
+    let mut scratch = Scratch::<f64>::new(nx, ny);
     scale_plane(img, nx, ny, sigma, &mut scratch)
 }
 
 /// One plane of the scale space: `−σ²∇²G∗I` for one σ, row-major.
-fn scale_plane(img: &[f32], nx: usize, ny: usize, sigma: f32, s: &mut Scratch) -> Vec<f32> {
+fn scale_plane<T: Lane>(
+    img: &[f32],
+    nx: usize,
+    ny: usize,
+    sigma: f32,
+    s: &mut Scratch<T>,
+) -> Vec<f32> {
     let k = Kernels::new(sigma);
+    let w = Weights::<T>::new(&k);
     let mut out = vec![0.0f32; nx * ny];
-    simd::vertical(img, nx, ny, &k, s);
+    simd::vertical(img, nx, ny, &w, &mut s.v0, &mut s.v2);
     let s2 = sigma * sigma;
     let r = k.r;
-    s.pad0.resize(nx + 2 * r, 0.0);
-    s.pad2.resize(nx + 2 * r, 0.0);
+    s.pad0.resize(nx + 2 * r, T::default());
+    s.pad2.resize(nx + 2 * r, T::default());
     for y in 0..ny {
         let row0 = &s.v0[y * nx..(y + 1) * nx];
         let row2 = &s.v2[y * nx..(y + 1) * nx];
         for (p0, &v) in s.pad0[r..r + nx].iter_mut().zip(row0) {
-            *p0 = v as f64;
+            *p0 = T::from_f32(v);
         }
         for (p2, &v) in s.pad2[r..r + nx].iter_mut().zip(row2) {
-            *p2 = v as f64;
+            *p2 = T::from_f32(v);
         }
         for j in (0..r).chain(r + nx..nx + 2 * r) {
             let src = reflect(j as isize - r as isize, nx);
-            s.pad0[j] = row0[src] as f64;
-            s.pad2[j] = row2[src] as f64;
+            s.pad0[j] = T::from_f32(row0[src]);
+            s.pad2[j] = T::from_f32(row2[src]);
         }
-        simd::horizontal_row(&s.pad2, &s.pad0, &k, s2, &mut out[y * nx..(y + 1) * nx]);
+        simd::horizontal_row(&s.pad2, &s.pad0, &w, s2, &mut out[y * nx..(y + 1) * nx]);
     }
     out
 }
@@ -316,19 +381,26 @@ fn scale_plane(img: &[f32], nx: usize, ny: usize, sigma: f32, s: &mut Scratch) -
 /// x86-64) AVX2 and AVX-512. Columns are processed in blocks of `L` whose
 /// accumulators stay in registers over all the taps; the leftover columns
 /// run the same operations one at a time. No fused multiply-add anywhere:
-/// the results must round exactly like scipy's.
+/// the double-precision results must round exactly like scipy's.
 mod simd {
-    use super::{Kernels, Scratch, reflect};
+    use super::{Lane, Weights, reflect};
 
     /// Columns per register block.
-    const L: usize = 16;
+    const L: usize = 32;
 
     #[inline(always)]
-    fn vertical_body(img: &[f32], nx: usize, ny: usize, k: &Kernels, s: &mut Scratch) {
+    fn vertical_body<T: Lane>(
+        img: &[f32],
+        nx: usize,
+        ny: usize,
+        k: &Weights<T>,
+        v0: &mut [f32],
+        v2: &mut [f32],
+    ) {
         let r = k.r;
         let (w00, w20) = (k.g0[0], k.g2[0]);
         // Row offsets of the taps (outermost first), per output row.
-        let mut taps: Vec<(usize, usize, f64, f64)> = Vec::with_capacity(r);
+        let mut taps: Vec<(usize, usize, T, T)> = Vec::with_capacity(r);
         for y in 0..ny {
             taps.clear();
             for j in (1..=r).rev() {
@@ -337,42 +409,42 @@ mod simd {
                 taps.push((ya * nx, yb * nx, k.g0[j], k.g2[j]));
             }
             let row = &img[y * nx..(y + 1) * nx];
-            let o0 = &mut s.v0[y * nx..(y + 1) * nx];
-            let o2 = &mut s.v2[y * nx..(y + 1) * nx];
+            let o0 = &mut v0[y * nx..(y + 1) * nx];
+            let o2 = &mut v2[y * nx..(y + 1) * nx];
             let mut x = 0;
             while x + L <= nx {
-                let mut a0 = [0.0f64; L];
-                let mut a2 = [0.0f64; L];
+                let mut a0 = [T::default(); L];
+                let mut a2 = [T::default(); L];
                 let c = &row[x..x + L];
                 for l in 0..L {
-                    a0[l] = c[l] as f64 * w00;
-                    a2[l] = c[l] as f64 * w20;
+                    a0[l] = T::from_f32(c[l]) * w00;
+                    a2[l] = T::from_f32(c[l]) * w20;
                 }
                 for &(oa, ob, c0, c2) in &taps {
                     let pa = &img[oa + x..oa + x + L];
                     let pb = &img[ob + x..ob + x + L];
                     for l in 0..L {
-                        let sum = pa[l] as f64 + pb[l] as f64;
-                        a0[l] += sum * c0;
-                        a2[l] += sum * c2;
+                        let sum = T::from_f32(pa[l]) + T::from_f32(pb[l]);
+                        a0[l] = a0[l] + sum * c0;
+                        a2[l] = a2[l] + sum * c2;
                     }
                 }
                 for l in 0..L {
-                    o0[x + l] = a0[l] as f32;
-                    o2[x + l] = a2[l] as f32;
+                    o0[x + l] = a0[l].to_f32();
+                    o2[x + l] = a2[l].to_f32();
                 }
                 x += L;
             }
             for x in x..nx {
-                let mut a0 = row[x] as f64 * w00;
-                let mut a2 = row[x] as f64 * w20;
+                let mut a0 = T::from_f32(row[x]) * w00;
+                let mut a2 = T::from_f32(row[x]) * w20;
                 for &(oa, ob, c0, c2) in &taps {
-                    let sum = img[oa + x] as f64 + img[ob + x] as f64;
-                    a0 += sum * c0;
-                    a2 += sum * c2;
+                    let sum = T::from_f32(img[oa + x]) + T::from_f32(img[ob + x]);
+                    a0 = a0 + sum * c0;
+                    a2 = a2 + sum * c2;
                 }
-                o0[x] = a0 as f32;
-                o2[x] = a2 as f32;
+                o0[x] = a0.to_f32();
+                o2[x] = a2.to_f32();
             }
         }
     }
@@ -381,14 +453,20 @@ mod simd {
     /// B = g2 along the row of the order-0 vertical pass, then
     /// `(−(A + B))·σ²` in float32.
     #[inline(always)]
-    fn horizontal_body(pad_a: &[f64], pad_b: &[f64], k: &Kernels, s2: f32, out: &mut [f32]) {
+    fn horizontal_body<T: Lane>(
+        pad_a: &[T],
+        pad_b: &[T],
+        k: &Weights<T>,
+        s2: f32,
+        out: &mut [f32],
+    ) {
         let r = k.r;
         let nx = out.len();
         let (wa0, wb0) = (k.g0[0], k.g2[0]);
         let mut x = 0;
         while x + L <= nx {
-            let mut aa = [0.0f64; L];
-            let mut ab = [0.0f64; L];
+            let mut aa = [T::default(); L];
+            let mut ab = [T::default(); L];
             let ca = &pad_a[x + r..x + r + L];
             let cb = &pad_b[x + r..x + r + L];
             for l in 0..L {
@@ -402,12 +480,12 @@ mod simd {
                 let lb = &pad_b[x + r - j..x + r - j + L];
                 let rb = &pad_b[x + r + j..x + r + j + L];
                 for l in 0..L {
-                    aa[l] += (la[l] + ra[l]) * wa;
-                    ab[l] += (lb[l] + rb[l]) * wb;
+                    aa[l] = aa[l] + (la[l] + ra[l]) * wa;
+                    ab[l] = ab[l] + (lb[l] + rb[l]) * wb;
                 }
             }
             for l in 0..L {
-                let lap = aa[l] as f32 + ab[l] as f32;
+                let lap = aa[l].to_f32() + ab[l].to_f32();
                 out[x + l] = -lap * s2;
             }
             x += L;
@@ -416,35 +494,61 @@ mod simd {
             let mut aa = pad_a[x + r] * wa0;
             let mut ab = pad_b[x + r] * wb0;
             for j in (1..=r).rev() {
-                aa += (pad_a[x + r - j] + pad_a[x + r + j]) * k.g0[j];
-                ab += (pad_b[x + r - j] + pad_b[x + r + j]) * k.g2[j];
+                aa = aa + (pad_a[x + r - j] + pad_a[x + r + j]) * k.g0[j];
+                ab = ab + (pad_b[x + r - j] + pad_b[x + r + j]) * k.g2[j];
             }
-            let lap = aa as f32 + ab as f32;
+            let lap = aa.to_f32() + ab.to_f32();
             out[x] = -lap * s2;
         }
     }
 
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2")]
-    fn vertical_avx2(img: &[f32], nx: usize, ny: usize, k: &Kernels, s: &mut Scratch) {
-        vertical_body(img, nx, ny, k, s)
+    fn vertical_avx2<T: Lane>(
+        img: &[f32],
+        nx: usize,
+        ny: usize,
+        k: &Weights<T>,
+        v0: &mut [f32],
+        v2: &mut [f32],
+    ) {
+        vertical_body(img, nx, ny, k, v0, v2)
     }
 
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2")]
-    fn horizontal_avx2(pad_a: &[f64], pad_b: &[f64], k: &Kernels, s2: f32, out: &mut [f32]) {
+    fn horizontal_avx2<T: Lane>(
+        pad_a: &[T],
+        pad_b: &[T],
+        k: &Weights<T>,
+        s2: f32,
+        out: &mut [f32],
+    ) {
         horizontal_body(pad_a, pad_b, k, s2, out)
     }
 
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx512f")]
-    fn vertical_avx512(img: &[f32], nx: usize, ny: usize, k: &Kernels, s: &mut Scratch) {
-        vertical_body(img, nx, ny, k, s)
+    fn vertical_avx512<T: Lane>(
+        img: &[f32],
+        nx: usize,
+        ny: usize,
+        k: &Weights<T>,
+        v0: &mut [f32],
+        v2: &mut [f32],
+    ) {
+        vertical_body(img, nx, ny, k, v0, v2)
     }
 
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx512f")]
-    fn horizontal_avx512(pad_a: &[f64], pad_b: &[f64], k: &Kernels, s2: f32, out: &mut [f32]) {
+    fn horizontal_avx512<T: Lane>(
+        pad_a: &[T],
+        pad_b: &[T],
+        k: &Weights<T>,
+        s2: f32,
+        out: &mut [f32],
+    ) {
         horizontal_body(pad_a, pad_b, k, s2, out)
     }
 
@@ -471,22 +575,29 @@ mod simd {
         Isa::Base
     }
 
-    pub(super) fn vertical(img: &[f32], nx: usize, ny: usize, k: &Kernels, s: &mut Scratch) {
+    pub(super) fn vertical<T: Lane>(
+        img: &[f32],
+        nx: usize,
+        ny: usize,
+        k: &Weights<T>,
+        v0: &mut [f32],
+        v2: &mut [f32],
+    ) {
         match isa() {
             // SAFETY: the CPU supports the feature (checked by `isa`); the
             // functions are plain safe Rust compiled with it enabled.
             #[cfg(target_arch = "x86_64")]
-            Isa::Avx512 => unsafe { vertical_avx512(img, nx, ny, k, s) },
+            Isa::Avx512 => unsafe { vertical_avx512(img, nx, ny, k, v0, v2) },
             #[cfg(target_arch = "x86_64")]
-            Isa::Avx2 => unsafe { vertical_avx2(img, nx, ny, k, s) },
-            Isa::Base => vertical_body(img, nx, ny, k, s),
+            Isa::Avx2 => unsafe { vertical_avx2(img, nx, ny, k, v0, v2) },
+            Isa::Base => vertical_body(img, nx, ny, k, v0, v2),
         }
     }
 
-    pub(super) fn horizontal_row(
-        pad_a: &[f64],
-        pad_b: &[f64],
-        k: &Kernels,
+    pub(super) fn horizontal_row<T: Lane>(
+        pad_a: &[T],
+        pad_b: &[T],
+        k: &Weights<T>,
         s2: f32,
         out: &mut [f32],
     ) {
@@ -501,8 +612,18 @@ mod simd {
     }
 }
 
-/// The scale space: one row-major plane per σ.
+/// The scale space, exactly as scipy computes it: one row-major plane per σ.
 pub fn scale_space(image: &Image, sigmas: &[f32]) -> Vec<Vec<f32>> {
+    scale_space_with::<f64>(image, sigmas)
+}
+
+/// The scale space with single-precision accumulation (within
+/// [`fast_tolerance`] of [`scale_space`]).
+pub fn scale_space_fast(image: &Image, sigmas: &[f32]) -> Vec<Vec<f32>> {
+    scale_space_with::<f32>(image, sigmas)
+}
+
+fn scale_space_with<T: Lane>(image: &Image, sigmas: &[f32]) -> Vec<Vec<f32>> {
     let (ny, nx) = image.dim();
     let std_img;
     let img: &[f32] = match image.as_slice() {
@@ -536,7 +657,7 @@ pub fn scale_space(image: &Image, sigmas: &[f32]) -> Vec<Vec<f32>> {
         load[g] += cost[i];
     }
     let run_group = |g: usize| -> Vec<(usize, Vec<f32>)> {
-        let mut scratch = Scratch::new(nx, ny);
+        let mut scratch = Scratch::<T>::new(nx, ny);
         (0..sigmas.len())
             .filter(|&i| assign[i] == g)
             .map(|i| (i, scale_plane(img, nx, ny, sigmas[i], &mut scratch)))
@@ -568,7 +689,7 @@ pub fn scale_space(image: &Image, sigmas: &[f32]) -> Vec<Vec<f32>> {
         }
     }
     // Any group lost to a panicking worker is recomputed here.
-    let mut scratch = Scratch::new(nx, ny);
+    let mut scratch = Scratch::<T>::new(nx, ny);
     for (i, p) in planes.iter_mut().enumerate() {
         if p.is_empty() {
             *p = scale_plane(img, nx, ny, sigmas[i], &mut scratch);
@@ -582,7 +703,236 @@ pub fn scale_space(image: &Image, sigmas: &[f32]) -> Vec<Vec<f32>> {
 ///
 /// Returns the blobs in skimage's order (descending response) with integer
 /// positions and the σ of their scale.
+///
+/// The scale space is first computed in single precision; every voxel
+/// whose peak test or threshold test that precision cannot settle (it is
+/// within [`fast_tolerance`] of a neighbour or of the threshold) is
+/// recomputed exactly, as are the responses used for sorting. The result is
+/// the same as [`blob_log_exact`]'s; with `threshold_rel` (which needs the
+/// exact maximum of the cube) the exact path runs directly.
 pub fn blob_log(image: &Image, params: &LogParams) -> Result<Vec<LogPeak>, DetectError> {
+    params.validate()?;
+    check_image(image)?;
+    if params.threshold_rel.is_some() {
+        return blob_log_exact(image, params);
+    }
+    let (ny, nx) = image.dim();
+    let owned;
+    let img: &[f32] = match image.as_slice() {
+        Some(s) => s,
+        None => {
+            owned = image.iter().copied().collect::<Vec<f32>>();
+            &owned
+        }
+    };
+    let sigmas = params.sigmas();
+    let ns = sigmas.len();
+    let cube = scale_space_fast(image, &sigmas);
+    let m = img
+        .iter()
+        .fold(0.0f32, |a, &v| if v.abs() > a { v.abs() } else { a });
+    let tol = sigmas
+        .iter()
+        .map(|&s| fast_tolerance(s, m))
+        .fold(0.0f32, f32::max);
+    let thr = params.threshold as f32;
+    let kernels: Vec<Kernels> = sigmas.iter().map(|&s| Kernels::new(s)).collect();
+    let exact = |s: usize, y0: usize, y1: usize, x0: usize, x1: usize| {
+        exact_block(
+            img,
+            nx,
+            ny,
+            &kernels[s],
+            sigmas[s] * sigmas[s],
+            (y0, y1),
+            (x0, x1),
+        )
+    };
+    let mut peaks = Vec::new();
+    for (y, x, s, v) in candidates(&cube, nx, ny, thr - tol, 2.0 * tol) {
+        let (s_lo, s_hi) = (s.saturating_sub(1), (s + 1).min(ns - 1));
+        let (y_lo, y_hi) = (y.saturating_sub(1), (y + 1).min(ny - 1));
+        let (x_lo, x_hi) = (x.saturating_sub(1), (x + 1).min(nx - 1));
+        let mut nb_max = f32::NEG_INFINITY;
+        for (ss, plane) in cube.iter().enumerate().take(s_hi + 1).skip(s_lo) {
+            for yy in y_lo..=y_hi {
+                for xx in x_lo..=x_hi {
+                    if (ss, yy, xx) != (s, y, x) {
+                        nb_max = nb_max.max(plane[yy * nx + xx]);
+                    }
+                }
+            }
+        }
+        if v > thr + tol && nb_max < v - 2.0 * tol {
+            // Settled in single precision; the exact response for sorting.
+            let ve = exact(s, y, y, x, x)[0];
+            peaks.push((y, x, s, ve));
+            continue;
+        }
+        // Too close to call: the exact 3×3×3 neighbourhood.
+        let w = x_hi - x_lo + 1;
+        let centre = exact(s, y_lo, y_hi, x_lo, x_hi)[(y - y_lo) * w + (x - x_lo)];
+        let mut is_peak = centre > thr;
+        for ss in s_lo..=s_hi {
+            if !is_peak {
+                break;
+            }
+            is_peak = exact(ss, y_lo, y_hi, x_lo, x_hi)
+                .iter()
+                .all(|&n| n <= centre);
+        }
+        if is_peak {
+            peaks.push((y, x, s, centre));
+        }
+    }
+    if peaks.is_empty() {
+        return Ok(Vec::new());
+    }
+    // A constant exact cube (no peaks in skimage) is within 2·tol of
+    // constant here: settle it exactly.
+    let first = cube[0][0];
+    if !cube
+        .iter()
+        .any(|p| p.iter().any(|&v| (v - first).abs() > 2.0 * tol))
+    {
+        return blob_log_exact(image, params);
+    }
+    Ok(finish(peaks, &sigmas, nx, params.overlap as f32))
+}
+
+/// Upper bound of |single-precision − exact| scale-space value for one σ
+/// when no pixel exceeds `m` in magnitude: the rounding-error bound of the
+/// two 1-D passes (γ ≈ (r + 6)·u per pass times the kernels' absolute
+/// sums), of the sum A + B and of the σ² product, doubled for margin.
+pub fn fast_tolerance(sigma: f32, m: f32) -> f32 {
+    let k = Kernels::new(sigma);
+    let w2: f64 = k.g2[0].abs() + 2.0 * k.g2[1..].iter().map(|v| v.abs()).sum::<f64>();
+    let s2 = (sigma * sigma) as f64;
+    let u = f32::EPSILON as f64 / 2.0;
+    (2.0 * (s2 * w2 + 1.0) * m as f64 * u * (4.0 * k.r as f64 + 40.0)) as f32
+}
+
+/// Exact scale-space values (scipy's arithmetic) of one σ on the rows
+/// `ys.0..=ys.1` and columns `xs.0..=xs.1`, row-major.
+fn exact_block(
+    img: &[f32],
+    nx: usize,
+    ny: usize,
+    k: &Kernels,
+    s2: f32,
+    ys: (usize, usize),
+    xs: (usize, usize),
+) -> Vec<f32> {
+    let r = k.r;
+    let w = xs.1 - xs.0 + 1;
+    let mut out = Vec::with_capacity(w * (ys.1 - ys.0 + 1));
+    let mut p0 = vec![0.0f64; w + 2 * r];
+    let mut p2 = vec![0.0f64; w + 2 * r];
+    for y in ys.0..=ys.1 {
+        for j in 0..w + 2 * r {
+            let xx = reflect(xs.0 as isize - r as isize + j as isize, nx);
+            let c = img[y * nx + xx] as f64;
+            let (mut a0, mut a2) = (c * k.g0[0], c * k.g2[0]);
+            for jj in (1..=r).rev() {
+                let ya = reflect(y as isize - jj as isize, ny);
+                let yb = reflect(y as isize + jj as isize, ny);
+                let sum = img[ya * nx + xx] as f64 + img[yb * nx + xx] as f64;
+                a0 += sum * k.g0[jj];
+                a2 += sum * k.g2[jj];
+            }
+            p0[j] = (a0 as f32) as f64;
+            p2[j] = (a2 as f32) as f64;
+        }
+        for x in 0..w {
+            let c = x + r;
+            let (mut aa, mut ab) = (p2[c] * k.g0[0], p0[c] * k.g2[0]);
+            for jj in (1..=r).rev() {
+                aa += (p2[c - jj] + p2[c + jj]) * k.g0[jj];
+                ab += (p0[c - jj] + p0[c + jj]) * k.g2[jj];
+            }
+            let lap = aa as f32 + ab as f32;
+            out.push(-lap * s2);
+        }
+    }
+    out
+}
+
+/// Voxels that may be peaks: above `floor` and no neighbour above
+/// `v + slack` (row, col, scale, single-precision response).
+fn candidates(
+    cube: &[Vec<f32>],
+    nx: usize,
+    ny: usize,
+    floor: f32,
+    slack: f32,
+) -> Vec<(usize, usize, usize, f32)> {
+    let ns = cube.len();
+    let mut out = Vec::new();
+    for s in 0..ns {
+        let plane = &cube[s];
+        let s_lo = s.saturating_sub(1);
+        let s_hi = (s + 1).min(ns - 1);
+        for y in 0..ny {
+            let row = &plane[y * nx..(y + 1) * nx];
+            if row.iter().filter(|&&v| v > floor).count() == 0 {
+                continue;
+            }
+            let y_lo = y.saturating_sub(1);
+            let y_hi = (y + 1).min(ny - 1);
+            for (x, &v) in row.iter().enumerate() {
+                if v <= floor {
+                    continue;
+                }
+                let x_lo = x.saturating_sub(1);
+                let x_hi = (x + 1).min(nx - 1);
+                let lim = v + slack;
+                let ok = cube[s_lo..=s_hi].iter().all(|p| {
+                    (y_lo..=y_hi)
+                        .all(|yy| p[yy * nx + x_lo..=yy * nx + x_hi].iter().all(|&w| w <= lim))
+                });
+                if ok {
+                    out.push((y, x, s, v));
+                }
+            }
+        }
+    }
+    out
+}
+
+/// Sort (descending response, ties in C order of the (row, col, σ) cube),
+/// prune, and package.
+fn finish(
+    mut peaks: Vec<(usize, usize, usize, f32)>,
+    sigmas: &[f32],
+    nx: usize,
+    overlap: f32,
+) -> Vec<LogPeak> {
+    let ns = sigmas.len();
+    peaks.sort_by(|a, b| {
+        b.3.total_cmp(&a.3)
+            .then_with(|| ((a.0 * nx + a.1) * ns + a.2).cmp(&((b.0 * nx + b.1) * ns + b.2)))
+    });
+    let mut blobs: Vec<(f32, f32, f32)> = peaks
+        .iter()
+        .map(|&(y, x, s, _)| (y as f32, x as f32, sigmas[s]))
+        .collect();
+    prune(&mut blobs, overlap);
+    peaks
+        .iter()
+        .zip(&blobs)
+        .filter(|(_, b)| b.2 > 0.0)
+        .map(|(&(y, x, s, v), _)| LogPeak {
+            row: y,
+            col: x,
+            sigma: sigmas[s],
+            response: v,
+        })
+        .collect()
+}
+
+/// [`blob_log`] computed entirely in scipy's double-precision arithmetic:
+/// the reference the fast path is checked against.
+pub fn blob_log_exact(image: &Image, params: &LogParams) -> Result<Vec<LogPeak>, DetectError> {
     params.validate()?;
     check_image(image)?;
     let (ny, nx) = image.dim();
@@ -596,7 +946,7 @@ pub fn blob_log(image: &Image, params: &LogParams) -> Result<Vec<LogPeak>, Detec
             .fold(f32::NEG_INFINITY, |m, &v| m.max(v));
         thr = thr.max(rel as f32 * max);
     }
-    let mut peaks = local_maxima(&cube, nx, ny, thr);
+    let peaks = local_maxima(&cube, nx, ny, thr);
     if peaks.is_empty() {
         return Ok(Vec::new());
     }
@@ -606,28 +956,7 @@ pub fn blob_log(image: &Image, params: &LogParams) -> Result<Vec<LogPeak>, Detec
     if cube.iter().all(|p| p.iter().all(|&v| v == first)) {
         return Ok(Vec::new());
     }
-    let ns = sigmas.len();
-    // Descending response, ties in C order of the (row, col, σ) cube.
-    peaks.sort_by(|a, b| {
-        b.3.total_cmp(&a.3)
-            .then_with(|| ((a.0 * nx + a.1) * ns + a.2).cmp(&((b.0 * nx + b.1) * ns + b.2)))
-    });
-    let mut blobs: Vec<(f32, f32, f32)> = peaks
-        .iter()
-        .map(|&(y, x, s, _)| (y as f32, x as f32, sigmas[s]))
-        .collect();
-    prune(&mut blobs, params.overlap as f32);
-    Ok(peaks
-        .iter()
-        .zip(&blobs)
-        .filter(|(_, b)| b.2 > 0.0)
-        .map(|(&(y, x, s, v), _)| LogPeak {
-            row: y,
-            col: x,
-            sigma: sigmas[s],
-            response: v,
-        })
-        .collect())
+    Ok(finish(peaks, &sigmas, nx, params.overlap as f32))
 }
 
 /// Voxels equal to their 3×3×3 neighbourhood maximum ('nearest' edges) and
@@ -648,7 +977,7 @@ fn local_maxima(
             let row = &plane[y * nx..(y + 1) * nx];
             // Most rows hold nothing above the threshold: a branch-free scan
             // (vectorised) skips them.
-            if !row.iter().fold(false, |a, &v| a | (v > thr)) {
+            if row.iter().filter(|&&v| v > thr).count() == 0 {
                 continue;
             }
             let y_lo = y.saturating_sub(1);

@@ -23,7 +23,7 @@ use crate::core::frame::Image;
 
 pub use blob::{Blob, Ewma, MetricParams, measure_blob};
 pub use hotpix::{HotPixelParams, HotPixels};
-pub use log::{LogParams, LogPeak, blob_log};
+pub use log::{LogParams, LogPeak, blob_log, blob_log_exact};
 pub use roi::{RoiParams, remeasure};
 
 /// Why detection refused its input.
