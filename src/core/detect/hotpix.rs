@@ -271,18 +271,44 @@ fn frame_outliers(image: &Image, prm: &HotPixelParams) -> (BTreeSet<(usize, usiz
     let sigma = noise_sigma(image);
     let p = Padded::new(image);
     let mut out = BTreeSet::new();
+    // A branch-free screen the compiler vectorises: strictly above all 8
+    // neighbours and more than kσ above their minimum (necessary, as
+    // med8 ≥ min8; slightly loosened against rounding), or not finite.
+    let ks = (prm.k_sigma * sigma * 0.999) as f32;
+    let mut mask = vec![false; nx];
     for y in 0..ny {
-        let base = (y + PAD) * p.w + PAD;
-        let above = base - p.w;
-        let below = base + p.w;
-        for x in 0..nx {
-            let v = p.data[base + x];
-            // Quick reject on the side neighbours before the full test.
-            let quick = v > p.data[base + x - 1]
-                && v > p.data[base + x + 1]
-                && v > p.data[above + x]
-                && v > p.data[below + x];
-            if (quick && is_hot(&p, x, y, sigma, prm)) || !v.is_finite() {
+        let m = (y + PAD) * p.w + PAD;
+        let (u, d) = (m - p.w, m + p.w);
+        let row = &p.data[m - 1..m + nx + 1];
+        let up = &p.data[u - 1..u + nx + 1];
+        let dn = &p.data[d - 1..d + nx + 1];
+        let mut any = false;
+        for (x, hit) in mask.iter_mut().enumerate() {
+            let v = row[x + 1];
+            let nb = [
+                row[x],
+                row[x + 2],
+                up[x],
+                up[x + 1],
+                up[x + 2],
+                dn[x],
+                dn[x + 1],
+                dn[x + 2],
+            ];
+            let mx = nb
+                .iter()
+                .fold(f32::NEG_INFINITY, |a, &b| if b > a { b } else { a });
+            let mn = nb
+                .iter()
+                .fold(f32::INFINITY, |a, &b| if b < a { b } else { a });
+            *hit = ((v > mx) & (v - mn > ks)) | !v.is_finite();
+            any |= *hit;
+        }
+        if !any {
+            continue;
+        }
+        for (x, &hit) in mask.iter().enumerate() {
+            if hit && (!row[x + 1].is_finite() || is_hot(&p, x, y, sigma, prm)) {
                 out.insert((y, x));
             }
         }

@@ -335,13 +335,6 @@ impl<T: Lane> Scratch<T> {
     }
 }
 
-/// `−σ²∇²G∗I` for one σ on a row-major `nx × ny` image, scipy's way
-/// ('reflect' border at the image edges), exactly.
-pub(crate) fn log_response(img: &[f32], nx: usize, ny: usize, sigma: f32) -> Vec<f32> {
-    let mut scratch = Scratch::<f64>::new(nx, ny);
-    scale_plane(img, nx, ny, sigma, &mut scratch)
-}
-
 /// One plane of the scale space: `−σ²∇²G∗I` for one σ, row-major.
 fn scale_plane<T: Lane>(
     img: &[f32],
@@ -814,7 +807,7 @@ pub fn fast_tolerance(sigma: f32, m: f32) -> f32 {
 
 /// Exact scale-space values (scipy's arithmetic) of one σ on the rows
 /// `ys.0..=ys.1` and columns `xs.0..=xs.1`, row-major.
-fn exact_block(
+pub(crate) fn exact_block(
     img: &[f32],
     nx: usize,
     ny: usize,
@@ -828,15 +821,23 @@ fn exact_block(
     let mut out = Vec::with_capacity(w * (ys.1 - ys.0 + 1));
     let mut p0 = vec![0.0f64; w + 2 * r];
     let mut p2 = vec![0.0f64; w + 2 * r];
+    let cols: Vec<usize> = (0..w + 2 * r)
+        .map(|j| reflect(xs.0 as isize - r as isize + j as isize, nx))
+        .collect();
+    let mut taps: Vec<(usize, usize)> = Vec::with_capacity(r);
     for y in ys.0..=ys.1 {
-        for j in 0..w + 2 * r {
-            let xx = reflect(xs.0 as isize - r as isize + j as isize, nx);
+        taps.clear();
+        for jj in (1..=r).rev() {
+            let ya = reflect(y as isize - jj as isize, ny);
+            let yb = reflect(y as isize + jj as isize, ny);
+            taps.push((ya * nx, yb * nx));
+        }
+        for (j, &xx) in cols.iter().enumerate() {
             let c = img[y * nx + xx] as f64;
             let (mut a0, mut a2) = (c * k.g0[0], c * k.g2[0]);
-            for jj in (1..=r).rev() {
-                let ya = reflect(y as isize - jj as isize, ny);
-                let yb = reflect(y as isize + jj as isize, ny);
-                let sum = img[ya * nx + xx] as f64 + img[yb * nx + xx] as f64;
+            for (t, &(oa, ob)) in taps.iter().enumerate() {
+                let jj = r - t;
+                let sum = img[oa + xx] as f64 + img[ob + xx] as f64;
                 a0 += sum * k.g0[jj];
                 a2 += sum * k.g2[jj];
             }

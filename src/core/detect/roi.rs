@@ -3,14 +3,14 @@
 //! The tracker knows roughly where the star and the three reference spots
 //! should be and how big they are. Instead of a full `blob_log` it looks in
 //! a small window around each prediction: the single-scale LoG response at
-//! the object's own σ (computed on the window plus a margin of the kernel
-//! radius, so inside the window it equals the full-frame response), its
-//! maximum gives the integer peak, and the usual blob metrics follow.
+//! the object's own σ (evaluated on the window only, in scipy's arithmetic,
+//! so it equals the full-frame response there), its maximum gives the
+//! integer peak, and the usual blob metrics follow.
 
 use serde::{Deserialize, Serialize};
 
 use super::blob::{Blob, MetricParams, measure_at};
-use super::log::{Kernels, log_response};
+use super::log::{Kernels, exact_block};
 use crate::core::frame::{Image, Point};
 
 /// Window and metrics of a re-measurement.
@@ -58,31 +58,26 @@ fn measure_one(image: &Image, pred: Point, sigma: f64, p: &RoiParams) -> Option<
         return None;
     }
     let (wx0, wy0, wx1, wy1) = (wx0 as usize, wy0 as usize, wx1 as usize, wy1 as usize);
-    // Crop with a margin of the kernel radius.
-    let r = Kernels::new(sigma as f32).r;
-    let cx0 = wx0.saturating_sub(r);
-    let cy0 = wy0.saturating_sub(r);
-    let cx1 = (wx1 + r).min(nx - 1);
-    let cy1 = (wy1 + r).min(ny - 1);
-    let (cw, ch) = (cx1 - cx0 + 1, cy1 - cy0 + 1);
-    let mut crop = Vec::with_capacity(cw * ch);
-    for y in cy0..=cy1 {
-        for x in cx0..=cx1 {
-            let v = image[[y, x]];
-            if !v.is_finite() {
-                return None;
-            }
-            crop.push(v);
+    let owned;
+    let img: &[f32] = match image.as_slice() {
+        Some(s) => s,
+        None => {
+            owned = image.iter().copied().collect::<Vec<f32>>();
+            &owned
         }
-    }
-    let resp = log_response(&crop, cw, ch, sigma as f32);
+    };
+    // The full-frame response (exactly), evaluated on the window only.
+    let sigma32 = sigma as f32;
+    let k = Kernels::new(sigma32);
+    let resp = exact_block(img, nx, ny, &k, sigma32 * sigma32, (wy0, wy1), (wx0, wx1));
+    let w = wx1 - wx0 + 1;
     let mut best: Option<(usize, usize, f32)> = None;
-    for y in wy0..=wy1 {
-        for x in wx0..=wx1 {
-            let v = resp[(y - cy0) * cw + (x - cx0)];
-            if best.is_none_or(|b| v > b.2) {
-                best = Some((x, y, v));
-            }
+    for (i, &v) in resp.iter().enumerate() {
+        if !v.is_finite() {
+            return None;
+        }
+        if best.is_none_or(|b| v > b.2) {
+            best = Some((wx0 + i % w, wy0 + i / w, v));
         }
     }
     let (x, y, v) = best?;
