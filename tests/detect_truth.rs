@@ -140,3 +140,74 @@ fn the_static_map_is_learned_over_frames() {
     let got = hot.correct(&mut f).unwrap();
     assert!(got.contains(&(x, y)));
 }
+
+#[test]
+fn undersampled_stars_are_not_hot_pixels_but_spikes_are() {
+    use rand::RngExt;
+    let mut r = synth::rng(7);
+    let mut spots = Vec::new();
+    let mut hot = Vec::new();
+    // A 12 × 12 grid of cells: stars of FWHM 1.9–2.6 px at random sub-pixel
+    // offsets and fluxes over three decades; single-pixel spikes of 80–20000
+    // ADU (10σ up) in between.
+    for i in 0..12 {
+        for j in 0..12 {
+            let (cx, cy) = (10.0 + 20.0 * i as f64, 10.0 + 20.0 * j as f64);
+            if (i + j) % 2 == 0 {
+                spots.push(synth::Spot {
+                    x: cx + r.random_range(-0.5..0.5),
+                    y: cy + r.random_range(-0.5..0.5),
+                    flux: 10f64.powf(r.random_range(2.7..5.0)),
+                    fwhm: r.random_range(1.9..2.6),
+                });
+            } else {
+                hot.push((
+                    cx as usize,
+                    cy as usize,
+                    10f64.powf(r.random_range(1.9..4.3)),
+                ));
+            }
+        }
+    }
+    let mut img = synth::frame(250, 250, &spots, 200.0, 8.0, &mut r);
+    for &(x, y, v) in &hot {
+        img[[y, x]] += v as f32;
+    }
+    let got = hotpix::correct_frame(&mut img, &HotPixelParams::default()).unwrap();
+    let mut want: Vec<(usize, usize)> = hot.iter().map(|&(x, y, _)| (x, y)).collect();
+    want.sort_by_key(|&(x, y)| (y, x));
+    assert_eq!(got, want, "{} stars, {} spikes", spots.len(), hot.len());
+}
+
+#[test]
+fn roi_remeasure_follows_the_spots_from_offset_predictions() {
+    use smfcouple::core::detect::{RoiParams, remeasure};
+    let t = truth("single_0");
+    let mut img = read_frame("single_0.fits");
+    hotpix::correct_frame(&mut img, &HotPixelParams::default()).unwrap();
+    // Predictions 1.5 px and −1 px off; σ as blob_log reports them.
+    let targets: Vec<(Point, f64)> = t
+        .spots
+        .iter()
+        .map(|(p, fwhm, _)| {
+            (
+                *p + Point::new(1.5, -1.0),
+                if *fwhm > 4.0 { 2.111 } else { 1.556 },
+            )
+        })
+        .collect();
+    let got = remeasure(&img, &targets, &RoiParams::default());
+    for ((p, _, kind), m) in t.spots.iter().zip(&got) {
+        let m = m.as_ref().unwrap_or_else(|| panic!("{kind} lost"));
+        let e = m.centroid.dist(*p);
+        println!("roi {kind}: centroid error {e:.4} px");
+        assert!(e < 0.06, "{kind}: {e}");
+    }
+    // A prediction off the image finds nothing.
+    let off = remeasure(
+        &img,
+        &[(Point::new(-50.0, 10.0), 1.5)],
+        &RoiParams::default(),
+    );
+    assert_eq!(off, vec![None]);
+}
