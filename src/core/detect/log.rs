@@ -466,12 +466,14 @@ mod simd {
                 aa[l] = ca[l] * wa0;
                 ab[l] = cb[l] * wb0;
             }
-            for j in (1..=r).rev() {
-                let (wa, wb) = (k.g0[j], k.g2[j]);
-                let la = &pad_a[x + r - j..x + r - j + L];
-                let ra = &pad_a[x + r + j..x + r + j + L];
-                let lb = &pad_b[x + r - j..x + r - j + L];
-                let rb = &pad_b[x + r + j..x + r + j + L];
+            // One bounds check per block, none per tap.
+            let wa_ = &pad_a[x..x + 2 * r + L];
+            let wb_ = &pad_b[x..x + 2 * r + L];
+            for (j, (&wa, &wb)) in k.g0.iter().zip(&k.g2).enumerate().skip(1).rev() {
+                let la = &wa_[r - j..r - j + L];
+                let ra = &wa_[r + j..r + j + L];
+                let lb = &wb_[r - j..r - j + L];
+                let rb = &wb_[r + j..r + j + L];
                 for l in 0..L {
                     aa[l] = aa[l] + (la[l] + ra[l]) * wa;
                     ab[l] = ab[l] + (lb[l] + rb[l]) * wb;
