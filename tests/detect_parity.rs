@@ -110,7 +110,7 @@ fn malformed_parameters_are_refused_with_a_message_naming_them() {
                 num_sigma: 0,
                 ..base.clone()
             },
-            "invalid detection parameter num_sigma = 0: expected at least 1 scale",
+            "invalid detection parameter num_sigma = 0: expected 1 to 1000 scales",
         ),
         (
             LogParams {

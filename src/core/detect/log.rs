@@ -40,6 +40,12 @@ use serde::{Deserialize, Serialize};
 use super::{DetectError, check_image};
 use crate::core::frame::Image;
 
+/// Largest accepted σ, pixels (kernels of radius 4σ beyond it make no sense
+/// on a camera frame and would only exhaust memory).
+pub const MAX_SIGMA: f64 = 1000.0;
+/// Largest accepted number of scales.
+pub const MAX_SCALES: usize = 1000;
+
 /// Parameters of [`blob_log`], named as in scikit-image.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct LogParams {
@@ -91,6 +97,13 @@ impl LogParams {
         };
         positive("min_sigma", self.min_sigma)?;
         positive("max_sigma", self.max_sigma)?;
+        if self.max_sigma > MAX_SIGMA {
+            return Err(DetectError::param(
+                "max_sigma",
+                self.max_sigma,
+                format!("expected σ ≤ {MAX_SIGMA} pixels"),
+            ));
+        }
         if self.min_sigma > self.max_sigma {
             return Err(DetectError::param(
                 "min_sigma",
@@ -98,11 +111,11 @@ impl LogParams {
                 format!("must not exceed max_sigma ({})", self.max_sigma),
             ));
         }
-        if self.num_sigma == 0 {
+        if self.num_sigma == 0 || self.num_sigma > MAX_SCALES {
             return Err(DetectError::param(
                 "num_sigma",
                 self.num_sigma,
-                "expected at least 1 scale",
+                format!("expected 1 to {MAX_SCALES} scales"),
             ));
         }
         if !(self.threshold.is_finite() && self.threshold >= 0.0) {
@@ -1150,6 +1163,26 @@ mod tests {
         assert_eq!(s[0], 1.0);
         assert_eq!(s[9], 6.0);
         assert_eq!(s[1], 1.555_555_6_f32);
+    }
+
+    #[test]
+    fn tiny_images_do_not_panic() {
+        let p = LogParams {
+            threshold: 0.0,
+            ..LogParams::default()
+        };
+        for (ny, nx) in [(1, 1), (1, 5), (5, 1), (2, 2), (3, 40)] {
+            let mut img = Image::from_elem((ny, nx), 10.0);
+            img[[ny / 2, nx / 2]] = 500.0;
+            let a = blob_log(&img, &p).unwrap();
+            let b = blob_log_exact(&img, &p).unwrap();
+            assert_eq!(a, b);
+            let mut hot = crate::core::detect::HotPixels::new(Default::default()).unwrap();
+            crate::core::detect::detect(&img, &p, Some(&mut hot)).unwrap();
+            let roi = crate::core::detect::RoiParams::default();
+            let pts = [(crate::core::frame::Point::new(0.0, 0.0), 1.5)];
+            let _ = crate::core::detect::remeasure(&img, &pts, &roi);
+        }
     }
 
     #[test]

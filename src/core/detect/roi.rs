@@ -45,7 +45,12 @@ pub fn remeasure(image: &Image, targets: &[(Point, f64)], p: &RoiParams) -> Vec<
 
 fn measure_one(image: &Image, pred: Point, sigma: f64, p: &RoiParams) -> Option<Blob> {
     let (ny, nx) = image.dim();
-    if !(pred.x.is_finite() && pred.y.is_finite() && sigma.is_finite() && sigma > 0.0) {
+    if !(pred.x.is_finite()
+        && pred.y.is_finite()
+        && sigma.is_finite()
+        && sigma > 0.0
+        && sigma <= super::log::MAX_SIGMA)
+    {
         return None;
     }
     let h = p.half_window as f64;
