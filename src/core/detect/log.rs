@@ -275,12 +275,21 @@ pub(crate) fn reflect(i: isize, n: usize) -> usize {
 pub(crate) trait Lane:
     Copy + Default + Send + Sync + std::ops::Add<Output = Self> + std::ops::Mul<Output = Self>
 {
+    /// The single-precision fast path (may use fused multiply-add).
+    const FAST: bool;
     fn from_f32(v: f32) -> Self;
     fn from_f64(v: f64) -> Self;
     fn to_f32(self) -> f32;
+    /// `self + a·b`, fused when `FUSED` (only ever for the fast path, in
+    /// code compiled with the FMA feature).
+    #[inline(always)]
+    fn madd<const FUSED: bool>(self, a: Self, b: Self) -> Self {
+        self + a * b
+    }
 }
 
 impl Lane for f64 {
+    const FAST: bool = false;
     #[inline(always)]
     fn from_f32(v: f32) -> Self {
         v as f64
@@ -296,6 +305,15 @@ impl Lane for f64 {
 }
 
 impl Lane for f32 {
+    const FAST: bool = true;
+    #[inline(always)]
+    fn madd<const FUSED: bool>(self, a: Self, b: Self) -> Self {
+        if FUSED {
+            a.mul_add(b, self)
+        } else {
+            self + a * b
+        }
+    }
     #[inline(always)]
     fn from_f32(v: f32) -> Self {
         v
@@ -386,8 +404,9 @@ fn scale_plane<T: Lane>(
 /// The inner loops, written once and compiled for the baseline and (on
 /// x86-64) AVX2 and AVX-512. Columns are processed in blocks of `L` whose
 /// accumulators stay in registers over all the taps; the leftover columns
-/// run the same operations one at a time. No fused multiply-add anywhere:
-/// the double-precision results must round exactly like scipy's.
+/// run the same operations one at a time. The double-precision (exact)
+/// path never fuses a multiply-add: it must round exactly like scipy's; the
+/// single-precision screen may.
 mod simd {
     use super::{Lane, Weights, reflect};
 
@@ -395,7 +414,7 @@ mod simd {
     const L: usize = 32;
 
     #[inline(always)]
-    fn vertical_body<T: Lane>(
+    fn vertical_body<T: Lane, const F: bool>(
         img: &[f32],
         nx: usize,
         ny: usize,
@@ -431,8 +450,8 @@ mod simd {
                     let pb = &img[ob + x..ob + x + L];
                     for l in 0..L {
                         let sum = T::from_f32(pa[l]) + T::from_f32(pb[l]);
-                        a0[l] = a0[l] + sum * c0;
-                        a2[l] = a2[l] + sum * c2;
+                        a0[l] = a0[l].madd::<F>(sum, c0);
+                        a2[l] = a2[l].madd::<F>(sum, c2);
                     }
                 }
                 for l in 0..L {
@@ -459,7 +478,7 @@ mod simd {
     /// B = g2 along the row of the order-0 vertical pass, then
     /// `(−(A + B))·σ²` in float32.
     #[inline(always)]
-    fn horizontal_body<T: Lane>(
+    fn horizontal_body<T: Lane, const F: bool>(
         pad_a: &[T],
         pad_b: &[T],
         k: &Weights<T>,
@@ -488,8 +507,8 @@ mod simd {
                 let lb = &wb_[r - j..r - j + L];
                 let rb = &wb_[r + j..r + j + L];
                 for l in 0..L {
-                    aa[l] = aa[l] + (la[l] + ra[l]) * wa;
-                    ab[l] = ab[l] + (lb[l] + rb[l]) * wb;
+                    aa[l] = aa[l].madd::<F>(la[l] + ra[l], wa);
+                    ab[l] = ab[l].madd::<F>(lb[l] + rb[l], wb);
                 }
             }
             for l in 0..L {
@@ -520,7 +539,7 @@ mod simd {
         v0: &mut [f32],
         v2: &mut [f32],
     ) {
-        vertical_body(img, nx, ny, k, v0, v2)
+        vertical_body::<T, false>(img, nx, ny, k, v0, v2)
     }
 
     #[cfg(target_arch = "x86_64")]
@@ -532,7 +551,7 @@ mod simd {
         s2: f32,
         out: &mut [f32],
     ) {
-        horizontal_body(pad_a, pad_b, k, s2, out)
+        horizontal_body::<T, false>(pad_a, pad_b, k, s2, out)
     }
 
     #[cfg(target_arch = "x86_64")]
@@ -545,7 +564,7 @@ mod simd {
         v0: &mut [f32],
         v2: &mut [f32],
     ) {
-        vertical_body(img, nx, ny, k, v0, v2)
+        vertical_body::<T, false>(img, nx, ny, k, v0, v2)
     }
 
     #[cfg(target_arch = "x86_64")]
@@ -557,7 +576,57 @@ mod simd {
         s2: f32,
         out: &mut [f32],
     ) {
-        horizontal_body(pad_a, pad_b, k, s2, out)
+        horizontal_body::<T, false>(pad_a, pad_b, k, s2, out)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512f,fma")]
+    fn vertical_avx512_fma<T: Lane>(
+        img: &[f32],
+        nx: usize,
+        ny: usize,
+        k: &Weights<T>,
+        v0: &mut [f32],
+        v2: &mut [f32],
+    ) {
+        vertical_body::<T, true>(img, nx, ny, k, v0, v2)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512f,fma")]
+    fn horizontal_avx512_fma<T: Lane>(
+        pad_a: &[T],
+        pad_b: &[T],
+        k: &Weights<T>,
+        s2: f32,
+        out: &mut [f32],
+    ) {
+        horizontal_body::<T, true>(pad_a, pad_b, k, s2, out)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    fn vertical_avx2_fma<T: Lane>(
+        img: &[f32],
+        nx: usize,
+        ny: usize,
+        k: &Weights<T>,
+        v0: &mut [f32],
+        v2: &mut [f32],
+    ) {
+        vertical_body::<T, true>(img, nx, ny, k, v0, v2)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    fn horizontal_avx2_fma<T: Lane>(
+        pad_a: &[T],
+        pad_b: &[T],
+        k: &Weights<T>,
+        s2: f32,
+        out: &mut [f32],
+    ) {
+        horizontal_body::<T, true>(pad_a, pad_b, k, s2, out)
     }
 
     /// Which compiled variant the CPU can run.
@@ -567,17 +636,24 @@ mod simd {
         #[cfg(target_arch = "x86_64")]
         Avx2,
         #[cfg(target_arch = "x86_64")]
+        Avx2Fma,
+        #[cfg(target_arch = "x86_64")]
         Avx512,
+        #[cfg(target_arch = "x86_64")]
+        Avx512Fma,
     }
 
-    fn isa() -> Isa {
+    /// The best variant for accumulator type `T`: fused multiply-add only
+    /// for the fast path.
+    fn isa<T: Lane>() -> Isa {
         #[cfg(target_arch = "x86_64")]
         {
+            let fma = T::FAST && std::is_x86_feature_detected!("fma");
             if std::is_x86_feature_detected!("avx512f") {
-                return Isa::Avx512;
+                return if fma { Isa::Avx512Fma } else { Isa::Avx512 };
             }
             if std::is_x86_feature_detected!("avx2") {
-                return Isa::Avx2;
+                return if fma { Isa::Avx2Fma } else { Isa::Avx2 };
             }
         }
         Isa::Base
@@ -591,14 +667,18 @@ mod simd {
         v0: &mut [f32],
         v2: &mut [f32],
     ) {
-        match isa() {
-            // SAFETY: the CPU supports the feature (checked by `isa`); the
-            // functions are plain safe Rust compiled with it enabled.
+        match isa::<T>() {
+            // SAFETY: the CPU supports the features (checked by `isa`); the
+            // functions are plain safe Rust compiled with them enabled.
+            #[cfg(target_arch = "x86_64")]
+            Isa::Avx512Fma => unsafe { vertical_avx512_fma(img, nx, ny, k, v0, v2) },
+            #[cfg(target_arch = "x86_64")]
+            Isa::Avx2Fma => unsafe { vertical_avx2_fma(img, nx, ny, k, v0, v2) },
             #[cfg(target_arch = "x86_64")]
             Isa::Avx512 => unsafe { vertical_avx512(img, nx, ny, k, v0, v2) },
             #[cfg(target_arch = "x86_64")]
             Isa::Avx2 => unsafe { vertical_avx2(img, nx, ny, k, v0, v2) },
-            Isa::Base => vertical_body(img, nx, ny, k, v0, v2),
+            Isa::Base => vertical_body::<T, false>(img, nx, ny, k, v0, v2),
         }
     }
 
@@ -609,13 +689,17 @@ mod simd {
         s2: f32,
         out: &mut [f32],
     ) {
-        match isa() {
+        match isa::<T>() {
             // SAFETY: as in `vertical`.
+            #[cfg(target_arch = "x86_64")]
+            Isa::Avx512Fma => unsafe { horizontal_avx512_fma(pad_a, pad_b, k, s2, out) },
+            #[cfg(target_arch = "x86_64")]
+            Isa::Avx2Fma => unsafe { horizontal_avx2_fma(pad_a, pad_b, k, s2, out) },
             #[cfg(target_arch = "x86_64")]
             Isa::Avx512 => unsafe { horizontal_avx512(pad_a, pad_b, k, s2, out) },
             #[cfg(target_arch = "x86_64")]
             Isa::Avx2 => unsafe { horizontal_avx2(pad_a, pad_b, k, s2, out) },
-            Isa::Base => horizontal_body(pad_a, pad_b, k, s2, out),
+            Isa::Base => horizontal_body::<T, false>(pad_a, pad_b, k, s2, out),
         }
     }
 }
