@@ -629,6 +629,28 @@ mod simd {
         horizontal_body::<T, true>(pad_a, pad_b, k, s2, out)
     }
 
+    #[inline(always)]
+    fn any_above_body(row: &[f32], floor: f32) -> bool {
+        // A branch-free u32 count vectorises; `any` would not.
+        row.iter().fold(0u32, |a, &v| a + (v > floor) as u32) != 0
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512f")]
+    fn any_above_avx512(row: &[f32], floor: f32) -> bool {
+        any_above_body(row, floor)
+    }
+
+    /// Whether any value of `row` exceeds `floor`.
+    pub(super) fn any_above(row: &[f32], floor: f32) -> bool {
+        #[cfg(target_arch = "x86_64")]
+        if std::is_x86_feature_detected!("avx512f") {
+            // SAFETY: as in `vertical`.
+            return unsafe { any_above_avx512(row, floor) };
+        }
+        any_above_body(row, floor)
+    }
+
     /// Which compiled variant the CPU can run.
     #[derive(Clone, Copy, PartialEq)]
     enum Isa {
@@ -821,8 +843,12 @@ pub fn blob_log(image: &Image, params: &LogParams) -> Result<Vec<LogPeak>, Detec
     let ns = sigmas.len();
     let cube = scale_space_fast(image, &sigmas);
     let m = img
-        .iter()
-        .fold(0.0f32, |a, &v| if v.abs() > a { v.abs() } else { a });
+        .chunks(16)
+        .map(|c| {
+            c.iter()
+                .fold(0.0f32, |a, &v| if v.abs() > a { v.abs() } else { a })
+        })
+        .fold(0.0f32, f32::max);
     let tol = sigmas
         .iter()
         .map(|&s| fast_tolerance(s, m))
@@ -974,7 +1000,7 @@ fn candidates(
         let s_hi = (s + 1).min(ns - 1);
         for y in 0..ny {
             let row = &plane[y * nx..(y + 1) * nx];
-            if row.iter().filter(|&&v| v > floor).count() == 0 {
+            if !simd::any_above(row, floor) {
                 continue;
             }
             let y_lo = y.saturating_sub(1);
@@ -1077,7 +1103,7 @@ fn local_maxima(
             let row = &plane[y * nx..(y + 1) * nx];
             // Most rows hold nothing above the threshold: a branch-free scan
             // (vectorised) skips them.
-            if row.iter().filter(|&&v| v > thr).count() == 0 {
+            if !simd::any_above(row, thr) {
                 continue;
             }
             let y_lo = y.saturating_sub(1);
