@@ -347,8 +347,8 @@ impl<T: Lane> Weights<T> {
 
 /// Scratch buffers for one thread's scales.
 struct Scratch<T> {
-    /// Vertical passes: order-0 and order-2 along rows (float32 as scipy
-    /// stores them).
+    /// One row of the vertical passes: order-0 and order-2 along the
+    /// columns (float32, as scipy stores them).
     v0: Vec<f32>,
     v2: Vec<f32>,
     pad0: Vec<T>,
@@ -356,10 +356,10 @@ struct Scratch<T> {
 }
 
 impl<T: Lane> Scratch<T> {
-    fn new(nx: usize, ny: usize) -> Self {
+    fn new(nx: usize) -> Self {
         Self {
-            v0: vec![0.0; nx * ny],
-            v2: vec![0.0; nx * ny],
+            v0: vec![0.0; nx],
+            v2: vec![0.0; nx],
             pad0: Vec::new(),
             pad2: Vec::new(),
         }
@@ -377,14 +377,16 @@ fn scale_plane<T: Lane>(
     let k = Kernels::new(sigma);
     let w = Weights::<T>::new(&k);
     let mut out = vec![0.0f32; nx * ny];
-    simd::vertical(img, nx, ny, &w, &mut s.v0, &mut s.v2);
     let s2 = sigma * sigma;
     let r = k.r;
     s.pad0.resize(nx + 2 * r, T::default());
     s.pad2.resize(nx + 2 * r, T::default());
+    // Row by row: the vertical passes of row y, then its horizontal
+    // passes, so the intermediate rows stay in the L1 cache.
     for y in 0..ny {
-        let row0 = &s.v0[y * nx..(y + 1) * nx];
-        let row2 = &s.v2[y * nx..(y + 1) * nx];
+        simd::vertical(img, nx, ny, y, &w, &mut s.v0, &mut s.v2);
+        let row0 = &s.v0[..nx];
+        let row2 = &s.v2[..nx];
         for (p0, &v) in s.pad0[r..r + nx].iter_mut().zip(row0) {
             *p0 = T::from_f32(v);
         }
@@ -418,24 +420,24 @@ mod simd {
         img: &[f32],
         nx: usize,
         ny: usize,
+        y: usize,
         k: &Weights<T>,
         v0: &mut [f32],
         v2: &mut [f32],
     ) {
         let r = k.r;
         let (w00, w20) = (k.g0[0], k.g2[0]);
-        // Row offsets of the taps (outermost first), per output row.
+        // Row offsets of the taps (outermost first).
         let mut taps: Vec<(usize, usize, T, T)> = Vec::with_capacity(r);
-        for y in 0..ny {
-            taps.clear();
+        {
             for j in (1..=r).rev() {
                 let ya = reflect(y as isize - j as isize, ny);
                 let yb = reflect(y as isize + j as isize, ny);
                 taps.push((ya * nx, yb * nx, k.g0[j], k.g2[j]));
             }
             let row = &img[y * nx..(y + 1) * nx];
-            let o0 = &mut v0[y * nx..(y + 1) * nx];
-            let o2 = &mut v2[y * nx..(y + 1) * nx];
+            let o0 = &mut v0[..nx];
+            let o2 = &mut v2[..nx];
             let mut x = 0;
             while x + L <= nx {
                 let mut a0 = [T::default(); L];
@@ -535,11 +537,12 @@ mod simd {
         img: &[f32],
         nx: usize,
         ny: usize,
+        y: usize,
         k: &Weights<T>,
         v0: &mut [f32],
         v2: &mut [f32],
     ) {
-        vertical_body::<T, false>(img, nx, ny, k, v0, v2)
+        vertical_body::<T, false>(img, nx, ny, y, k, v0, v2)
     }
 
     #[cfg(target_arch = "x86_64")]
@@ -560,11 +563,12 @@ mod simd {
         img: &[f32],
         nx: usize,
         ny: usize,
+        y: usize,
         k: &Weights<T>,
         v0: &mut [f32],
         v2: &mut [f32],
     ) {
-        vertical_body::<T, false>(img, nx, ny, k, v0, v2)
+        vertical_body::<T, false>(img, nx, ny, y, k, v0, v2)
     }
 
     #[cfg(target_arch = "x86_64")]
@@ -585,11 +589,12 @@ mod simd {
         img: &[f32],
         nx: usize,
         ny: usize,
+        y: usize,
         k: &Weights<T>,
         v0: &mut [f32],
         v2: &mut [f32],
     ) {
-        vertical_body::<T, true>(img, nx, ny, k, v0, v2)
+        vertical_body::<T, true>(img, nx, ny, y, k, v0, v2)
     }
 
     #[cfg(target_arch = "x86_64")]
@@ -610,11 +615,12 @@ mod simd {
         img: &[f32],
         nx: usize,
         ny: usize,
+        y: usize,
         k: &Weights<T>,
         v0: &mut [f32],
         v2: &mut [f32],
     ) {
-        vertical_body::<T, true>(img, nx, ny, k, v0, v2)
+        vertical_body::<T, true>(img, nx, ny, y, k, v0, v2)
     }
 
     #[cfg(target_arch = "x86_64")]
@@ -685,6 +691,7 @@ mod simd {
         img: &[f32],
         nx: usize,
         ny: usize,
+        y: usize,
         k: &Weights<T>,
         v0: &mut [f32],
         v2: &mut [f32],
@@ -693,14 +700,14 @@ mod simd {
             // SAFETY: the CPU supports the features (checked by `isa`); the
             // functions are plain safe Rust compiled with them enabled.
             #[cfg(target_arch = "x86_64")]
-            Isa::Avx512Fma => unsafe { vertical_avx512_fma(img, nx, ny, k, v0, v2) },
+            Isa::Avx512Fma => unsafe { vertical_avx512_fma(img, nx, ny, y, k, v0, v2) },
             #[cfg(target_arch = "x86_64")]
-            Isa::Avx2Fma => unsafe { vertical_avx2_fma(img, nx, ny, k, v0, v2) },
+            Isa::Avx2Fma => unsafe { vertical_avx2_fma(img, nx, ny, y, k, v0, v2) },
             #[cfg(target_arch = "x86_64")]
-            Isa::Avx512 => unsafe { vertical_avx512(img, nx, ny, k, v0, v2) },
+            Isa::Avx512 => unsafe { vertical_avx512(img, nx, ny, y, k, v0, v2) },
             #[cfg(target_arch = "x86_64")]
-            Isa::Avx2 => unsafe { vertical_avx2(img, nx, ny, k, v0, v2) },
-            Isa::Base => vertical_body::<T, false>(img, nx, ny, k, v0, v2),
+            Isa::Avx2 => unsafe { vertical_avx2(img, nx, ny, y, k, v0, v2) },
+            Isa::Base => vertical_body::<T, false>(img, nx, ny, y, k, v0, v2),
         }
     }
 
@@ -771,7 +778,7 @@ fn scale_space_with<T: Lane>(image: &Image, sigmas: &[f32]) -> Vec<Vec<f32>> {
         load[g] += cost[i];
     }
     let run_group = |g: usize| -> Vec<(usize, Vec<f32>)> {
-        let mut scratch = Scratch::<T>::new(nx, ny);
+        let mut scratch = Scratch::<T>::new(nx);
         (0..sigmas.len())
             .filter(|&i| assign[i] == g)
             .map(|i| (i, scale_plane(img, nx, ny, sigmas[i], &mut scratch)))
@@ -803,7 +810,7 @@ fn scale_space_with<T: Lane>(image: &Image, sigmas: &[f32]) -> Vec<Vec<f32>> {
         }
     }
     // Any group lost to a panicking worker is recomputed here.
-    let mut scratch = Scratch::<T>::new(nx, ny);
+    let mut scratch = Scratch::<T>::new(nx);
     for (i, p) in planes.iter_mut().enumerate() {
         if p.is_empty() {
             *p = scale_plane(img, nx, ny, sigmas[i], &mut scratch);
