@@ -29,11 +29,20 @@
 //! order of a Python set, we visit them in lexicographic (i, j) order. The
 //! two agree unless three or more blobs overlap in a chain.
 //!
-//! Speed: the scales are independent and split over the available cores
-//! (`std::thread::scope`); each pass is a plain loop over contiguous rows the
-//! compiler vectorises; on x86-64 the same loops are also compiled for AVX2
-//! and chosen at run time. Vectorising element-wise double arithmetic does
-//! not change a single rounding, so every path gives the same bits.
+//! Speed without giving up exactness: [`blob_log`] builds the scale space
+//! in single precision (twice the SIMD lanes, fused multiply-add where the
+//! CPU has it), with a proven bound on its distance from the exact values
+//! ([`fast_tolerance`], from the rounding-error bound of the passes). A voxel
+//! is settled by the fast values only when its margins over the threshold
+//! and over all 26 neighbours exceed that bound; the rest, and the response
+//! of every peak (it decides the order), are recomputed exactly in scipy's
+//! arithmetic. [`blob_log_exact`] does everything exactly; the tests check
+//! the two agree. The scales are split over the available cores
+//! (`std::thread::scope`); each pass runs row by row over column blocks
+//! whose accumulators stay in registers, compiled for the baseline and, on
+//! x86-64, for AVX2 and AVX-512, chosen at run time. Vectorising element-wise
+//! double arithmetic (without fusing) changes no rounding, so every exact
+//! path gives the same bits.
 
 use serde::{Deserialize, Serialize};
 
