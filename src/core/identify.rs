@@ -181,19 +181,27 @@ pub fn select_triplet(
 }
 
 /// A running mean of frames, accumulated in double precision.
-#[derive(Clone, Debug, Default)]
+#[derive(Clone, Debug)]
 pub struct Averager {
+    /// "before" or "after" the switch, for messages.
+    side: &'static str,
     sum: Option<ndarray::Array2<f64>>,
     n: usize,
 }
 
 impl Averager {
-    pub fn new() -> Self {
-        Self::default()
+    /// An empty mean of the frames `side` ("before"/"after") the switch.
+    pub fn new(side: &'static str) -> Self {
+        Self {
+            side,
+            sum: None,
+            n: 0,
+        }
     }
 
     /// Add a frame; refuses a frame of another size than the first.
-    pub fn add(&mut self, image: &Image, side: &'static str) -> Result<(), IdentifyError> {
+    pub fn add(&mut self, image: &Image) -> Result<(), IdentifyError> {
+        let side = self.side;
         match &mut self.sum {
             None => self.sum = Some(image.mapv(|v| v as f64)),
             Some(s) => {
@@ -231,13 +239,13 @@ impl Averager {
 
 /// mean(after) − mean(before), as a float32 image.
 pub fn difference_image(before: &[Image], after: &[Image]) -> Result<Image, IdentifyError> {
-    let mut b = Averager::new();
+    let mut b = Averager::new("before");
     for f in before {
-        b.add(f, "before")?;
+        b.add(f)?;
     }
-    let mut a = Averager::new();
+    let mut a = Averager::new("after");
     for f in after {
-        a.add(f, "after")?;
+        a.add(f)?;
     }
     difference_of(&b, &a)
 }
@@ -254,7 +262,7 @@ pub fn difference_of(before: &Averager, after: &Averager) -> Result<Image, Ident
         let (ny, nx) = mb.dim();
         let (got_ny, got_nx) = ma.dim();
         return Err(IdentifyError::Shape {
-            side: "after",
+            side: after.side,
             index: 0,
             got_nx,
             got_ny,
