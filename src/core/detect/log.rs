@@ -29,16 +29,31 @@
 //! order of a Python set, we visit them in lexicographic (i, j) order. The
 //! two agree unless three or more blobs overlap in a chain.
 //!
-//! Speed: the scales are independent and split over the available cores
-//! (`std::thread::scope`); each pass is a plain loop over contiguous rows the
-//! compiler vectorises; on x86-64 the same loops are also compiled for AVX2
-//! and chosen at run time. Vectorising element-wise double arithmetic does
-//! not change a single rounding, so every path gives the same bits.
+//! Speed without giving up exactness: [`blob_log`] builds the scale space
+//! in single precision (twice the SIMD lanes, fused multiply-add where the
+//! CPU has it), with a proven bound on its distance from the exact values
+//! ([`fast_tolerance`], from the rounding-error bound of the passes). A voxel
+//! is settled by the fast values only when its margins over the threshold
+//! and over all 26 neighbours exceed that bound; the rest, and the response
+//! of every peak (it decides the order), are recomputed exactly in scipy's
+//! arithmetic. [`blob_log_exact`] does everything exactly; the tests check
+//! the two agree. The scales are split over the available cores
+//! (`std::thread::scope`); each pass runs row by row over column blocks
+//! whose accumulators stay in registers, compiled for the baseline and, on
+//! x86-64, for AVX2 and AVX-512, chosen at run time. Vectorising element-wise
+//! double arithmetic (without fusing) changes no rounding, so every exact
+//! path gives the same bits.
 
 use serde::{Deserialize, Serialize};
 
 use super::{DetectError, check_image};
 use crate::core::frame::Image;
+
+/// Largest accepted σ, pixels (kernels of radius 4σ beyond it make no sense
+/// on a camera frame and would only exhaust memory).
+pub const MAX_SIGMA: f64 = 1000.0;
+/// Largest accepted number of scales.
+pub const MAX_SCALES: usize = 1000;
 
 /// Parameters of [`blob_log`], named as in scikit-image.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -91,6 +106,13 @@ impl LogParams {
         };
         positive("min_sigma", self.min_sigma)?;
         positive("max_sigma", self.max_sigma)?;
+        if self.max_sigma > MAX_SIGMA {
+            return Err(DetectError::param(
+                "max_sigma",
+                self.max_sigma,
+                format!("expected σ ≤ {MAX_SIGMA} pixels"),
+            ));
+        }
         if self.min_sigma > self.max_sigma {
             return Err(DetectError::param(
                 "min_sigma",
@@ -98,11 +120,11 @@ impl LogParams {
                 format!("must not exceed max_sigma ({})", self.max_sigma),
             ));
         }
-        if self.num_sigma == 0 {
+        if self.num_sigma == 0 || self.num_sigma > MAX_SCALES {
             return Err(DetectError::param(
                 "num_sigma",
                 self.num_sigma,
-                "expected at least 1 scale",
+                format!("expected 1 to {MAX_SCALES} scales"),
             ));
         }
         if !(self.threshold.is_finite() && self.threshold >= 0.0) {
@@ -256,58 +278,136 @@ pub(crate) fn reflect(i: isize, n: usize) -> usize {
     }
 }
 
-/// Scratch buffers for one thread's scales.
-struct Scratch {
-    /// Vertical passes: order-0 and order-2 along rows (float32 as scipy
-    /// stores them).
-    v0: Vec<f32>,
-    v2: Vec<f32>,
-    pad0: Vec<f64>,
-    pad2: Vec<f64>,
+/// Accumulator types of the 1-D passes: `f64` reproduces scipy exactly,
+/// `f32` is the fast path (twice the lanes), whose error [`fast_tolerance`]
+/// bounds.
+pub(crate) trait Lane:
+    Copy + Default + Send + Sync + std::ops::Add<Output = Self> + std::ops::Mul<Output = Self>
+{
+    /// The single-precision fast path (may use fused multiply-add).
+    const FAST: bool;
+    fn from_f32(v: f32) -> Self;
+    fn from_f64(v: f64) -> Self;
+    fn to_f32(self) -> f32;
+    /// `self + a·b`, fused when `FUSED` (only ever for the fast path, in
+    /// code compiled with the FMA feature).
+    #[inline(always)]
+    fn madd<const FUSED: bool>(self, a: Self, b: Self) -> Self {
+        self + a * b
+    }
 }
 
-impl Scratch {
-    fn new(nx: usize, ny: usize) -> Self {
+impl Lane for f64 {
+    const FAST: bool = false;
+    #[inline(always)]
+    fn from_f32(v: f32) -> Self {
+        v as f64
+    }
+    #[inline(always)]
+    fn from_f64(v: f64) -> Self {
+        v
+    }
+    #[inline(always)]
+    fn to_f32(self) -> f32 {
+        self as f32
+    }
+}
+
+impl Lane for f32 {
+    const FAST: bool = true;
+    #[inline(always)]
+    fn madd<const FUSED: bool>(self, a: Self, b: Self) -> Self {
+        if FUSED {
+            a.mul_add(b, self)
+        } else {
+            self + a * b
+        }
+    }
+    #[inline(always)]
+    fn from_f32(v: f32) -> Self {
+        v
+    }
+    #[inline(always)]
+    fn from_f64(v: f64) -> Self {
+        v as f32
+    }
+    #[inline(always)]
+    fn to_f32(self) -> f32 {
+        self
+    }
+}
+
+/// Kernel weights in the accumulator type.
+struct Weights<T> {
+    r: usize,
+    g0: Vec<T>,
+    g2: Vec<T>,
+}
+
+impl<T: Lane> Weights<T> {
+    fn new(k: &Kernels) -> Self {
         Self {
-            v0: vec![0.0; nx * ny],
-            v2: vec![0.0; nx * ny],
+            r: k.r,
+            g0: k.g0.iter().map(|&w| T::from_f64(w)).collect(),
+            g2: k.g2.iter().map(|&w| T::from_f64(w)).collect(),
+        }
+    }
+}
+
+/// Scratch buffers for one thread's scales.
+struct Scratch<T> {
+    /// One row of the vertical passes: order-0 and order-2 along the
+    /// columns (float32, as scipy stores them).
+    v0: Vec<f32>,
+    v2: Vec<f32>,
+    pad0: Vec<T>,
+    pad2: Vec<T>,
+}
+
+impl<T: Lane> Scratch<T> {
+    fn new(nx: usize) -> Self {
+        Self {
+            v0: vec![0.0; nx],
+            v2: vec![0.0; nx],
             pad0: Vec::new(),
             pad2: Vec::new(),
         }
     }
 }
 
-/// `−σ²∇²G∗I` for one σ on a row-major `nx × ny` image, scipy's way
-/// ('reflect' border at the image edges).
-pub(crate) fn log_response(img: &[f32], nx: usize, ny: usize, sigma: f32) -> Vec<f32> {
-    let mut scratch = Scratch::new(nx, ny);
-    scale_plane(img, nx, ny, sigma, &mut scratch)
-}
-
 /// One plane of the scale space: `−σ²∇²G∗I` for one σ, row-major.
-fn scale_plane(img: &[f32], nx: usize, ny: usize, sigma: f32, s: &mut Scratch) -> Vec<f32> {
+fn scale_plane<T: Lane>(
+    img: &[f32],
+    nx: usize,
+    ny: usize,
+    sigma: f32,
+    s: &mut Scratch<T>,
+) -> Vec<f32> {
     let k = Kernels::new(sigma);
+    let w = Weights::<T>::new(&k);
     let mut out = vec![0.0f32; nx * ny];
-    simd::vertical(img, nx, ny, &k, s);
     let s2 = sigma * sigma;
     let r = k.r;
-    s.pad0.resize(nx + 2 * r, 0.0);
-    s.pad2.resize(nx + 2 * r, 0.0);
+    s.pad0.resize(nx + 2 * r, T::default());
+    s.pad2.resize(nx + 2 * r, T::default());
+    // Row by row: the vertical passes of row y, then its horizontal
+    // passes, so the intermediate rows stay in the L1 cache.
     for y in 0..ny {
-        let row0 = &s.v0[y * nx..(y + 1) * nx];
-        let row2 = &s.v2[y * nx..(y + 1) * nx];
+        simd::vertical(img, nx, ny, y, &w, &mut s.v0, &mut s.v2);
+        let row0 = &s.v0[..nx];
+        let row2 = &s.v2[..nx];
         for (p0, &v) in s.pad0[r..r + nx].iter_mut().zip(row0) {
-            *p0 = v as f64;
+            *p0 = T::from_f32(v);
         }
         for (p2, &v) in s.pad2[r..r + nx].iter_mut().zip(row2) {
-            *p2 = v as f64;
+            *p2 = T::from_f32(v);
         }
         for j in (0..r).chain(r + nx..nx + 2 * r) {
             let src = reflect(j as isize - r as isize, nx);
-            s.pad0[j] = row0[src] as f64;
-            s.pad2[j] = row2[src] as f64;
+            s.pad0[j] = T::from_f32(row0[src]);
+            s.pad2[j] = T::from_f32(row2[src]);
         }
-        simd::horizontal_row(&s.pad2, &s.pad0, &k, s2, &mut out[y * nx..(y + 1) * nx]);
+        simd::horizontal_row(&s.pad2, &s.pad0, &w, s2, &mut out[y * nx..(y + 1) * nx]);
     }
     out
 }
@@ -315,64 +415,72 @@ fn scale_plane(img: &[f32], nx: usize, ny: usize, sigma: f32, s: &mut Scratch) -
 /// The inner loops, written once and compiled for the baseline and (on
 /// x86-64) AVX2 and AVX-512. Columns are processed in blocks of `L` whose
 /// accumulators stay in registers over all the taps; the leftover columns
-/// run the same operations one at a time. No fused multiply-add anywhere:
-/// the results must round exactly like scipy's.
+/// run the same operations one at a time. The double-precision (exact)
+/// path never fuses a multiply-add: it must round exactly like scipy's; the
+/// single-precision screen may.
 mod simd {
-    use super::{Kernels, Scratch, reflect};
+    use super::{Lane, Weights, reflect};
 
     /// Columns per register block.
-    const L: usize = 16;
+    const L: usize = 32;
 
     #[inline(always)]
-    fn vertical_body(img: &[f32], nx: usize, ny: usize, k: &Kernels, s: &mut Scratch) {
+    fn vertical_body<T: Lane, const F: bool>(
+        img: &[f32],
+        nx: usize,
+        ny: usize,
+        y: usize,
+        k: &Weights<T>,
+        v0: &mut [f32],
+        v2: &mut [f32],
+    ) {
         let r = k.r;
         let (w00, w20) = (k.g0[0], k.g2[0]);
-        // Row offsets of the taps (outermost first), per output row.
-        let mut taps: Vec<(usize, usize, f64, f64)> = Vec::with_capacity(r);
-        for y in 0..ny {
-            taps.clear();
+        // Row offsets of the taps (outermost first).
+        let mut taps: Vec<(usize, usize, T, T)> = Vec::with_capacity(r);
+        {
             for j in (1..=r).rev() {
                 let ya = reflect(y as isize - j as isize, ny);
                 let yb = reflect(y as isize + j as isize, ny);
                 taps.push((ya * nx, yb * nx, k.g0[j], k.g2[j]));
             }
             let row = &img[y * nx..(y + 1) * nx];
-            let o0 = &mut s.v0[y * nx..(y + 1) * nx];
-            let o2 = &mut s.v2[y * nx..(y + 1) * nx];
+            let o0 = &mut v0[..nx];
+            let o2 = &mut v2[..nx];
             let mut x = 0;
             while x + L <= nx {
-                let mut a0 = [0.0f64; L];
-                let mut a2 = [0.0f64; L];
+                let mut a0 = [T::default(); L];
+                let mut a2 = [T::default(); L];
                 let c = &row[x..x + L];
                 for l in 0..L {
-                    a0[l] = c[l] as f64 * w00;
-                    a2[l] = c[l] as f64 * w20;
+                    a0[l] = T::from_f32(c[l]) * w00;
+                    a2[l] = T::from_f32(c[l]) * w20;
                 }
                 for &(oa, ob, c0, c2) in &taps {
                     let pa = &img[oa + x..oa + x + L];
                     let pb = &img[ob + x..ob + x + L];
                     for l in 0..L {
-                        let sum = pa[l] as f64 + pb[l] as f64;
-                        a0[l] += sum * c0;
-                        a2[l] += sum * c2;
+                        let sum = T::from_f32(pa[l]) + T::from_f32(pb[l]);
+                        a0[l] = a0[l].madd::<F>(sum, c0);
+                        a2[l] = a2[l].madd::<F>(sum, c2);
                     }
                 }
                 for l in 0..L {
-                    o0[x + l] = a0[l] as f32;
-                    o2[x + l] = a2[l] as f32;
+                    o0[x + l] = a0[l].to_f32();
+                    o2[x + l] = a2[l].to_f32();
                 }
                 x += L;
             }
             for x in x..nx {
-                let mut a0 = row[x] as f64 * w00;
-                let mut a2 = row[x] as f64 * w20;
+                let mut a0 = T::from_f32(row[x]) * w00;
+                let mut a2 = T::from_f32(row[x]) * w20;
                 for &(oa, ob, c0, c2) in &taps {
-                    let sum = img[oa + x] as f64 + img[ob + x] as f64;
-                    a0 += sum * c0;
-                    a2 += sum * c2;
+                    let sum = T::from_f32(img[oa + x]) + T::from_f32(img[ob + x]);
+                    a0 = a0 + sum * c0;
+                    a2 = a2 + sum * c2;
                 }
-                o0[x] = a0 as f32;
-                o2[x] = a2 as f32;
+                o0[x] = a0.to_f32();
+                o2[x] = a2.to_f32();
             }
         }
     }
@@ -381,33 +489,41 @@ mod simd {
     /// B = g2 along the row of the order-0 vertical pass, then
     /// `(−(A + B))·σ²` in float32.
     #[inline(always)]
-    fn horizontal_body(pad_a: &[f64], pad_b: &[f64], k: &Kernels, s2: f32, out: &mut [f32]) {
+    fn horizontal_body<T: Lane, const F: bool>(
+        pad_a: &[T],
+        pad_b: &[T],
+        k: &Weights<T>,
+        s2: f32,
+        out: &mut [f32],
+    ) {
         let r = k.r;
         let nx = out.len();
         let (wa0, wb0) = (k.g0[0], k.g2[0]);
         let mut x = 0;
         while x + L <= nx {
-            let mut aa = [0.0f64; L];
-            let mut ab = [0.0f64; L];
+            let mut aa = [T::default(); L];
+            let mut ab = [T::default(); L];
             let ca = &pad_a[x + r..x + r + L];
             let cb = &pad_b[x + r..x + r + L];
             for l in 0..L {
                 aa[l] = ca[l] * wa0;
                 ab[l] = cb[l] * wb0;
             }
-            for j in (1..=r).rev() {
-                let (wa, wb) = (k.g0[j], k.g2[j]);
-                let la = &pad_a[x + r - j..x + r - j + L];
-                let ra = &pad_a[x + r + j..x + r + j + L];
-                let lb = &pad_b[x + r - j..x + r - j + L];
-                let rb = &pad_b[x + r + j..x + r + j + L];
+            // One bounds check per block, none per tap.
+            let wa_ = &pad_a[x..x + 2 * r + L];
+            let wb_ = &pad_b[x..x + 2 * r + L];
+            for (j, (&wa, &wb)) in k.g0.iter().zip(&k.g2).enumerate().skip(1).rev() {
+                let la = &wa_[r - j..r - j + L];
+                let ra = &wa_[r + j..r + j + L];
+                let lb = &wb_[r - j..r - j + L];
+                let rb = &wb_[r + j..r + j + L];
                 for l in 0..L {
-                    aa[l] += (la[l] + ra[l]) * wa;
-                    ab[l] += (lb[l] + rb[l]) * wb;
+                    aa[l] = aa[l].madd::<F>(la[l] + ra[l], wa);
+                    ab[l] = ab[l].madd::<F>(lb[l] + rb[l], wb);
                 }
             }
             for l in 0..L {
-                let lap = aa[l] as f32 + ab[l] as f32;
+                let lap = aa[l].to_f32() + ab[l].to_f32();
                 out[x + l] = -lap * s2;
             }
             x += L;
@@ -416,36 +532,138 @@ mod simd {
             let mut aa = pad_a[x + r] * wa0;
             let mut ab = pad_b[x + r] * wb0;
             for j in (1..=r).rev() {
-                aa += (pad_a[x + r - j] + pad_a[x + r + j]) * k.g0[j];
-                ab += (pad_b[x + r - j] + pad_b[x + r + j]) * k.g2[j];
+                aa = aa + (pad_a[x + r - j] + pad_a[x + r + j]) * k.g0[j];
+                ab = ab + (pad_b[x + r - j] + pad_b[x + r + j]) * k.g2[j];
             }
-            let lap = aa as f32 + ab as f32;
+            let lap = aa.to_f32() + ab.to_f32();
             out[x] = -lap * s2;
         }
     }
 
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2")]
-    fn vertical_avx2(img: &[f32], nx: usize, ny: usize, k: &Kernels, s: &mut Scratch) {
-        vertical_body(img, nx, ny, k, s)
+    fn vertical_avx2<T: Lane>(
+        img: &[f32],
+        nx: usize,
+        ny: usize,
+        y: usize,
+        k: &Weights<T>,
+        v0: &mut [f32],
+        v2: &mut [f32],
+    ) {
+        vertical_body::<T, false>(img, nx, ny, y, k, v0, v2)
     }
 
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2")]
-    fn horizontal_avx2(pad_a: &[f64], pad_b: &[f64], k: &Kernels, s2: f32, out: &mut [f32]) {
-        horizontal_body(pad_a, pad_b, k, s2, out)
+    fn horizontal_avx2<T: Lane>(
+        pad_a: &[T],
+        pad_b: &[T],
+        k: &Weights<T>,
+        s2: f32,
+        out: &mut [f32],
+    ) {
+        horizontal_body::<T, false>(pad_a, pad_b, k, s2, out)
     }
 
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx512f")]
-    fn vertical_avx512(img: &[f32], nx: usize, ny: usize, k: &Kernels, s: &mut Scratch) {
-        vertical_body(img, nx, ny, k, s)
+    fn vertical_avx512<T: Lane>(
+        img: &[f32],
+        nx: usize,
+        ny: usize,
+        y: usize,
+        k: &Weights<T>,
+        v0: &mut [f32],
+        v2: &mut [f32],
+    ) {
+        vertical_body::<T, false>(img, nx, ny, y, k, v0, v2)
     }
 
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx512f")]
-    fn horizontal_avx512(pad_a: &[f64], pad_b: &[f64], k: &Kernels, s2: f32, out: &mut [f32]) {
-        horizontal_body(pad_a, pad_b, k, s2, out)
+    fn horizontal_avx512<T: Lane>(
+        pad_a: &[T],
+        pad_b: &[T],
+        k: &Weights<T>,
+        s2: f32,
+        out: &mut [f32],
+    ) {
+        horizontal_body::<T, false>(pad_a, pad_b, k, s2, out)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512f,fma")]
+    fn vertical_avx512_fma<T: Lane>(
+        img: &[f32],
+        nx: usize,
+        ny: usize,
+        y: usize,
+        k: &Weights<T>,
+        v0: &mut [f32],
+        v2: &mut [f32],
+    ) {
+        vertical_body::<T, true>(img, nx, ny, y, k, v0, v2)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512f,fma")]
+    fn horizontal_avx512_fma<T: Lane>(
+        pad_a: &[T],
+        pad_b: &[T],
+        k: &Weights<T>,
+        s2: f32,
+        out: &mut [f32],
+    ) {
+        horizontal_body::<T, true>(pad_a, pad_b, k, s2, out)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    fn vertical_avx2_fma<T: Lane>(
+        img: &[f32],
+        nx: usize,
+        ny: usize,
+        y: usize,
+        k: &Weights<T>,
+        v0: &mut [f32],
+        v2: &mut [f32],
+    ) {
+        vertical_body::<T, true>(img, nx, ny, y, k, v0, v2)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    fn horizontal_avx2_fma<T: Lane>(
+        pad_a: &[T],
+        pad_b: &[T],
+        k: &Weights<T>,
+        s2: f32,
+        out: &mut [f32],
+    ) {
+        horizontal_body::<T, true>(pad_a, pad_b, k, s2, out)
+    }
+
+    #[inline(always)]
+    fn any_above_body(row: &[f32], floor: f32) -> bool {
+        // A branch-free u32 count vectorises; `any` would not.
+        row.iter().fold(0u32, |a, &v| a + (v > floor) as u32) != 0
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512f")]
+    fn any_above_avx512(row: &[f32], floor: f32) -> bool {
+        any_above_body(row, floor)
+    }
+
+    /// Whether any value of `row` exceeds `floor`.
+    pub(super) fn any_above(row: &[f32], floor: f32) -> bool {
+        #[cfg(target_arch = "x86_64")]
+        if std::is_x86_feature_detected!("avx512f") {
+            // SAFETY: as in `vertical`.
+            return unsafe { any_above_avx512(row, floor) };
+        }
+        any_above_body(row, floor)
     }
 
     /// Which compiled variant the CPU can run.
@@ -455,54 +673,87 @@ mod simd {
         #[cfg(target_arch = "x86_64")]
         Avx2,
         #[cfg(target_arch = "x86_64")]
+        Avx2Fma,
+        #[cfg(target_arch = "x86_64")]
         Avx512,
+        #[cfg(target_arch = "x86_64")]
+        Avx512Fma,
     }
 
-    fn isa() -> Isa {
+    /// The best variant for accumulator type `T`: fused multiply-add only
+    /// for the fast path.
+    fn isa<T: Lane>() -> Isa {
         #[cfg(target_arch = "x86_64")]
         {
+            let fma = T::FAST && std::is_x86_feature_detected!("fma");
             if std::is_x86_feature_detected!("avx512f") {
-                return Isa::Avx512;
+                return if fma { Isa::Avx512Fma } else { Isa::Avx512 };
             }
             if std::is_x86_feature_detected!("avx2") {
-                return Isa::Avx2;
+                return if fma { Isa::Avx2Fma } else { Isa::Avx2 };
             }
         }
         Isa::Base
     }
 
-    pub(super) fn vertical(img: &[f32], nx: usize, ny: usize, k: &Kernels, s: &mut Scratch) {
-        match isa() {
-            // SAFETY: the CPU supports the feature (checked by `isa`); the
-            // functions are plain safe Rust compiled with it enabled.
+    pub(super) fn vertical<T: Lane>(
+        img: &[f32],
+        nx: usize,
+        ny: usize,
+        y: usize,
+        k: &Weights<T>,
+        v0: &mut [f32],
+        v2: &mut [f32],
+    ) {
+        match isa::<T>() {
+            // SAFETY: the CPU supports the features (checked by `isa`); the
+            // functions are plain safe Rust compiled with them enabled.
             #[cfg(target_arch = "x86_64")]
-            Isa::Avx512 => unsafe { vertical_avx512(img, nx, ny, k, s) },
+            Isa::Avx512Fma => unsafe { vertical_avx512_fma(img, nx, ny, y, k, v0, v2) },
             #[cfg(target_arch = "x86_64")]
-            Isa::Avx2 => unsafe { vertical_avx2(img, nx, ny, k, s) },
-            Isa::Base => vertical_body(img, nx, ny, k, s),
+            Isa::Avx2Fma => unsafe { vertical_avx2_fma(img, nx, ny, y, k, v0, v2) },
+            #[cfg(target_arch = "x86_64")]
+            Isa::Avx512 => unsafe { vertical_avx512(img, nx, ny, y, k, v0, v2) },
+            #[cfg(target_arch = "x86_64")]
+            Isa::Avx2 => unsafe { vertical_avx2(img, nx, ny, y, k, v0, v2) },
+            Isa::Base => vertical_body::<T, false>(img, nx, ny, y, k, v0, v2),
         }
     }
 
-    pub(super) fn horizontal_row(
-        pad_a: &[f64],
-        pad_b: &[f64],
-        k: &Kernels,
+    pub(super) fn horizontal_row<T: Lane>(
+        pad_a: &[T],
+        pad_b: &[T],
+        k: &Weights<T>,
         s2: f32,
         out: &mut [f32],
     ) {
-        match isa() {
+        match isa::<T>() {
             // SAFETY: as in `vertical`.
+            #[cfg(target_arch = "x86_64")]
+            Isa::Avx512Fma => unsafe { horizontal_avx512_fma(pad_a, pad_b, k, s2, out) },
+            #[cfg(target_arch = "x86_64")]
+            Isa::Avx2Fma => unsafe { horizontal_avx2_fma(pad_a, pad_b, k, s2, out) },
             #[cfg(target_arch = "x86_64")]
             Isa::Avx512 => unsafe { horizontal_avx512(pad_a, pad_b, k, s2, out) },
             #[cfg(target_arch = "x86_64")]
             Isa::Avx2 => unsafe { horizontal_avx2(pad_a, pad_b, k, s2, out) },
-            Isa::Base => horizontal_body(pad_a, pad_b, k, s2, out),
+            Isa::Base => horizontal_body::<T, false>(pad_a, pad_b, k, s2, out),
         }
     }
 }
 
-/// The scale space: one row-major plane per σ.
+/// The scale space, exactly as scipy computes it: one row-major plane per σ.
 pub fn scale_space(image: &Image, sigmas: &[f32]) -> Vec<Vec<f32>> {
+    scale_space_with::<f64>(image, sigmas)
+}
+
+/// The scale space with single-precision accumulation (within
+/// [`fast_tolerance`] of [`scale_space`]).
+pub fn scale_space_fast(image: &Image, sigmas: &[f32]) -> Vec<Vec<f32>> {
+    scale_space_with::<f32>(image, sigmas)
+}
+
+fn scale_space_with<T: Lane>(image: &Image, sigmas: &[f32]) -> Vec<Vec<f32>> {
     let (ny, nx) = image.dim();
     let std_img;
     let img: &[f32] = match image.as_slice() {
@@ -536,7 +787,7 @@ pub fn scale_space(image: &Image, sigmas: &[f32]) -> Vec<Vec<f32>> {
         load[g] += cost[i];
     }
     let run_group = |g: usize| -> Vec<(usize, Vec<f32>)> {
-        let mut scratch = Scratch::new(nx, ny);
+        let mut scratch = Scratch::<T>::new(nx);
         (0..sigmas.len())
             .filter(|&i| assign[i] == g)
             .map(|i| (i, scale_plane(img, nx, ny, sigmas[i], &mut scratch)))
@@ -568,7 +819,7 @@ pub fn scale_space(image: &Image, sigmas: &[f32]) -> Vec<Vec<f32>> {
         }
     }
     // Any group lost to a panicking worker is recomputed here.
-    let mut scratch = Scratch::new(nx, ny);
+    let mut scratch = Scratch::<T>::new(nx);
     for (i, p) in planes.iter_mut().enumerate() {
         if p.is_empty() {
             *p = scale_plane(img, nx, ny, sigmas[i], &mut scratch);
@@ -582,7 +833,248 @@ pub fn scale_space(image: &Image, sigmas: &[f32]) -> Vec<Vec<f32>> {
 ///
 /// Returns the blobs in skimage's order (descending response) with integer
 /// positions and the σ of their scale.
+///
+/// The scale space is first computed in single precision; every voxel
+/// whose peak test or threshold test that precision cannot settle (it is
+/// within [`fast_tolerance`] of a neighbour or of the threshold) is
+/// recomputed exactly, as are the responses used for sorting. The result is
+/// the same as [`blob_log_exact`]'s; with `threshold_rel` (which needs the
+/// exact maximum of the cube) the exact path runs directly.
 pub fn blob_log(image: &Image, params: &LogParams) -> Result<Vec<LogPeak>, DetectError> {
+    params.validate()?;
+    check_image(image)?;
+    if params.threshold_rel.is_some() {
+        return blob_log_exact(image, params);
+    }
+    let (ny, nx) = image.dim();
+    let owned;
+    let img: &[f32] = match image.as_slice() {
+        Some(s) => s,
+        None => {
+            owned = image.iter().copied().collect::<Vec<f32>>();
+            &owned
+        }
+    };
+    let sigmas = params.sigmas();
+    let ns = sigmas.len();
+    let cube = scale_space_fast(image, &sigmas);
+    let m = img
+        .chunks(16)
+        .map(|c| {
+            c.iter()
+                .fold(0.0f32, |a, &v| if v.abs() > a { v.abs() } else { a })
+        })
+        .fold(0.0f32, f32::max);
+    let tol = sigmas
+        .iter()
+        .map(|&s| fast_tolerance(s, m))
+        .fold(0.0f32, f32::max);
+    let thr = params.threshold as f32;
+    let kernels: Vec<Kernels> = sigmas.iter().map(|&s| Kernels::new(s)).collect();
+    let exact = |s: usize, y0: usize, y1: usize, x0: usize, x1: usize| {
+        exact_block(
+            img,
+            nx,
+            ny,
+            &kernels[s],
+            sigmas[s] * sigmas[s],
+            (y0, y1),
+            (x0, x1),
+        )
+    };
+    let mut peaks = Vec::new();
+    for (y, x, s, v) in candidates(&cube, nx, ny, thr - tol, 2.0 * tol) {
+        let (s_lo, s_hi) = (s.saturating_sub(1), (s + 1).min(ns - 1));
+        let (y_lo, y_hi) = (y.saturating_sub(1), (y + 1).min(ny - 1));
+        let (x_lo, x_hi) = (x.saturating_sub(1), (x + 1).min(nx - 1));
+        let mut nb_max = f32::NEG_INFINITY;
+        for (ss, plane) in cube.iter().enumerate().take(s_hi + 1).skip(s_lo) {
+            for yy in y_lo..=y_hi {
+                for xx in x_lo..=x_hi {
+                    if (ss, yy, xx) != (s, y, x) {
+                        nb_max = nb_max.max(plane[yy * nx + xx]);
+                    }
+                }
+            }
+        }
+        if v > thr + tol && nb_max < v - 2.0 * tol {
+            // Settled in single precision; the exact response for sorting.
+            let ve = exact(s, y, y, x, x)[0];
+            peaks.push((y, x, s, ve));
+            continue;
+        }
+        // Too close to call: the exact 3×3×3 neighbourhood.
+        let w = x_hi - x_lo + 1;
+        let centre = exact(s, y_lo, y_hi, x_lo, x_hi)[(y - y_lo) * w + (x - x_lo)];
+        let mut is_peak = centre > thr;
+        for ss in s_lo..=s_hi {
+            if !is_peak {
+                break;
+            }
+            is_peak = exact(ss, y_lo, y_hi, x_lo, x_hi)
+                .iter()
+                .all(|&n| n <= centre);
+        }
+        if is_peak {
+            peaks.push((y, x, s, centre));
+        }
+    }
+    if peaks.is_empty() {
+        return Ok(Vec::new());
+    }
+    // A constant exact cube (no peaks in skimage) is within 2·tol of
+    // constant here: settle it exactly.
+    let first = cube[0][0];
+    if !cube
+        .iter()
+        .any(|p| p.iter().any(|&v| (v - first).abs() > 2.0 * tol))
+    {
+        return blob_log_exact(image, params);
+    }
+    Ok(finish(peaks, &sigmas, nx, params.overlap as f32))
+}
+
+/// Upper bound of |single-precision − exact| scale-space value for one σ
+/// when no pixel exceeds `m` in magnitude: the rounding-error bound of the
+/// two 1-D passes (γ ≈ (r + 6)·u per pass times the kernels' absolute
+/// sums), of the sum A + B and of the σ² product, doubled for margin.
+pub fn fast_tolerance(sigma: f32, m: f32) -> f32 {
+    let k = Kernels::new(sigma);
+    let w2: f64 = k.g2[0].abs() + 2.0 * k.g2[1..].iter().map(|v| v.abs()).sum::<f64>();
+    let s2 = (sigma * sigma) as f64;
+    let u = f32::EPSILON as f64 / 2.0;
+    (2.0 * (s2 * w2 + 1.0) * m as f64 * u * (4.0 * k.r as f64 + 40.0)) as f32
+}
+
+/// Exact scale-space values (scipy's arithmetic) of one σ on the rows
+/// `ys.0..=ys.1` and columns `xs.0..=xs.1`, row-major.
+pub(crate) fn exact_block(
+    img: &[f32],
+    nx: usize,
+    ny: usize,
+    k: &Kernels,
+    s2: f32,
+    ys: (usize, usize),
+    xs: (usize, usize),
+) -> Vec<f32> {
+    let r = k.r;
+    let w = xs.1 - xs.0 + 1;
+    let mut out = Vec::with_capacity(w * (ys.1 - ys.0 + 1));
+    let mut p0 = vec![0.0f64; w + 2 * r];
+    let mut p2 = vec![0.0f64; w + 2 * r];
+    let cols: Vec<usize> = (0..w + 2 * r)
+        .map(|j| reflect(xs.0 as isize - r as isize + j as isize, nx))
+        .collect();
+    let mut taps: Vec<(usize, usize)> = Vec::with_capacity(r);
+    for y in ys.0..=ys.1 {
+        taps.clear();
+        for jj in (1..=r).rev() {
+            let ya = reflect(y as isize - jj as isize, ny);
+            let yb = reflect(y as isize + jj as isize, ny);
+            taps.push((ya * nx, yb * nx));
+        }
+        for (j, &xx) in cols.iter().enumerate() {
+            let c = img[y * nx + xx] as f64;
+            let (mut a0, mut a2) = (c * k.g0[0], c * k.g2[0]);
+            for (t, &(oa, ob)) in taps.iter().enumerate() {
+                let jj = r - t;
+                let sum = img[oa + xx] as f64 + img[ob + xx] as f64;
+                a0 += sum * k.g0[jj];
+                a2 += sum * k.g2[jj];
+            }
+            p0[j] = (a0 as f32) as f64;
+            p2[j] = (a2 as f32) as f64;
+        }
+        for x in 0..w {
+            let c = x + r;
+            let (mut aa, mut ab) = (p2[c] * k.g0[0], p0[c] * k.g2[0]);
+            for jj in (1..=r).rev() {
+                aa += (p2[c - jj] + p2[c + jj]) * k.g0[jj];
+                ab += (p0[c - jj] + p0[c + jj]) * k.g2[jj];
+            }
+            let lap = aa as f32 + ab as f32;
+            out.push(-lap * s2);
+        }
+    }
+    out
+}
+
+/// Voxels that may be peaks: above `floor` and no neighbour above
+/// `v + slack` (row, col, scale, single-precision response).
+fn candidates(
+    cube: &[Vec<f32>],
+    nx: usize,
+    ny: usize,
+    floor: f32,
+    slack: f32,
+) -> Vec<(usize, usize, usize, f32)> {
+    let ns = cube.len();
+    let mut out = Vec::new();
+    for s in 0..ns {
+        let plane = &cube[s];
+        let s_lo = s.saturating_sub(1);
+        let s_hi = (s + 1).min(ns - 1);
+        for y in 0..ny {
+            let row = &plane[y * nx..(y + 1) * nx];
+            if !simd::any_above(row, floor) {
+                continue;
+            }
+            let y_lo = y.saturating_sub(1);
+            let y_hi = (y + 1).min(ny - 1);
+            for (x, &v) in row.iter().enumerate() {
+                if v <= floor {
+                    continue;
+                }
+                let x_lo = x.saturating_sub(1);
+                let x_hi = (x + 1).min(nx - 1);
+                let lim = v + slack;
+                let ok = cube[s_lo..=s_hi].iter().all(|p| {
+                    (y_lo..=y_hi)
+                        .all(|yy| p[yy * nx + x_lo..=yy * nx + x_hi].iter().all(|&w| w <= lim))
+                });
+                if ok {
+                    out.push((y, x, s, v));
+                }
+            }
+        }
+    }
+    out
+}
+
+/// Sort (descending response, ties in C order of the (row, col, σ) cube),
+/// prune, and package.
+fn finish(
+    mut peaks: Vec<(usize, usize, usize, f32)>,
+    sigmas: &[f32],
+    nx: usize,
+    overlap: f32,
+) -> Vec<LogPeak> {
+    let ns = sigmas.len();
+    peaks.sort_by(|a, b| {
+        b.3.total_cmp(&a.3)
+            .then_with(|| ((a.0 * nx + a.1) * ns + a.2).cmp(&((b.0 * nx + b.1) * ns + b.2)))
+    });
+    let mut blobs: Vec<(f32, f32, f32)> = peaks
+        .iter()
+        .map(|&(y, x, s, _)| (y as f32, x as f32, sigmas[s]))
+        .collect();
+    prune(&mut blobs, overlap);
+    peaks
+        .iter()
+        .zip(&blobs)
+        .filter(|(_, b)| b.2 > 0.0)
+        .map(|(&(y, x, s, v), _)| LogPeak {
+            row: y,
+            col: x,
+            sigma: sigmas[s],
+            response: v,
+        })
+        .collect()
+}
+
+/// [`blob_log`] computed entirely in scipy's double-precision arithmetic:
+/// the reference the fast path is checked against.
+pub fn blob_log_exact(image: &Image, params: &LogParams) -> Result<Vec<LogPeak>, DetectError> {
     params.validate()?;
     check_image(image)?;
     let (ny, nx) = image.dim();
@@ -596,7 +1088,7 @@ pub fn blob_log(image: &Image, params: &LogParams) -> Result<Vec<LogPeak>, Detec
             .fold(f32::NEG_INFINITY, |m, &v| m.max(v));
         thr = thr.max(rel as f32 * max);
     }
-    let mut peaks = local_maxima(&cube, nx, ny, thr);
+    let peaks = local_maxima(&cube, nx, ny, thr);
     if peaks.is_empty() {
         return Ok(Vec::new());
     }
@@ -606,28 +1098,7 @@ pub fn blob_log(image: &Image, params: &LogParams) -> Result<Vec<LogPeak>, Detec
     if cube.iter().all(|p| p.iter().all(|&v| v == first)) {
         return Ok(Vec::new());
     }
-    let ns = sigmas.len();
-    // Descending response, ties in C order of the (row, col, σ) cube.
-    peaks.sort_by(|a, b| {
-        b.3.total_cmp(&a.3)
-            .then_with(|| ((a.0 * nx + a.1) * ns + a.2).cmp(&((b.0 * nx + b.1) * ns + b.2)))
-    });
-    let mut blobs: Vec<(f32, f32, f32)> = peaks
-        .iter()
-        .map(|&(y, x, s, _)| (y as f32, x as f32, sigmas[s]))
-        .collect();
-    prune(&mut blobs, params.overlap as f32);
-    Ok(peaks
-        .iter()
-        .zip(&blobs)
-        .filter(|(_, b)| b.2 > 0.0)
-        .map(|(&(y, x, s, v), _)| LogPeak {
-            row: y,
-            col: x,
-            sigma: sigmas[s],
-            response: v,
-        })
-        .collect())
+    Ok(finish(peaks, &sigmas, nx, params.overlap as f32))
 }
 
 /// Voxels equal to their 3×3×3 neighbourhood maximum ('nearest' edges) and
@@ -648,7 +1119,7 @@ fn local_maxima(
             let row = &plane[y * nx..(y + 1) * nx];
             // Most rows hold nothing above the threshold: a branch-free scan
             // (vectorised) skips them.
-            if !row.iter().fold(false, |a, &v| a | (v > thr)) {
+            if !simd::any_above(row, thr) {
                 continue;
             }
             let y_lo = y.saturating_sub(1);
@@ -818,6 +1289,26 @@ mod tests {
         assert_eq!(s[0], 1.0);
         assert_eq!(s[9], 6.0);
         assert_eq!(s[1], 1.555_555_6_f32);
+    }
+
+    #[test]
+    fn tiny_images_do_not_panic() {
+        let p = LogParams {
+            threshold: 0.0,
+            ..LogParams::default()
+        };
+        for (ny, nx) in [(1, 1), (1, 5), (5, 1), (2, 2), (3, 40)] {
+            let mut img = Image::from_elem((ny, nx), 10.0);
+            img[[ny / 2, nx / 2]] = 500.0;
+            let a = blob_log(&img, &p).unwrap();
+            let b = blob_log_exact(&img, &p).unwrap();
+            assert_eq!(a, b);
+            let mut hot = crate::core::detect::HotPixels::new(Default::default()).unwrap();
+            crate::core::detect::detect(&img, &p, Some(&mut hot)).unwrap();
+            let roi = crate::core::detect::RoiParams::default();
+            let pts = [(crate::core::frame::Point::new(0.0, 0.0), 1.5)];
+            let _ = crate::core::detect::remeasure(&img, &pts, &roi);
+        }
     }
 
     #[test]
