@@ -81,6 +81,8 @@ pub struct AcquireConfig {
     pub loop_alpha: f64,
     /// Largest frame-to-frame jump of the target, pixels.
     pub target_window: f64,
+    /// Smallest radius of the target's centroid aperture, pixels.
+    pub min_aperture: f64,
     /// Frames averaged before and after switching the references on.
     pub ref_frames: usize,
     /// Frames skipped after the switch when frames do not say whether the
@@ -124,6 +126,7 @@ impl Default for AcquireConfig {
             centroid_alpha: 0.2,
             loop_alpha: 0.5,
             target_window: 8.0,
+            min_aperture: 6.0,
             ref_frames: 4,
             ref_settle_frames: 1,
             identify_retries: 2,
@@ -237,6 +240,9 @@ pub struct TargetTrack {
     pub aim: Point,
     pub brightness: f64,
     pub radius: f64,
+    /// Background-subtracted flux in the centroid aperture, ADU: the
+    /// running reference a lost target is judged against.
+    pub flux: f64,
     /// Consecutive frames without a measurement.
     pub missed: usize,
 }
@@ -262,6 +268,8 @@ pub struct Snapshot {
     pub velocity: Point,
     /// Whether this frame's reference positions were measured or predicted.
     pub tracked_by_measurement: Option<bool>,
+    /// The measured match's cost this frame (infinite: nothing measured).
+    pub track_cost: Option<f64>,
     /// Hot pixels corrected in this frame.
     pub hot_pixels: usize,
     pub refs_on: bool,
@@ -307,6 +315,8 @@ pub struct Acquisition {
     /// The phase to return to when a safe state clears.
     resume: Option<Phase>,
     last_t: Option<f64>,
+    /// The last hot-pixel-corrected frame (for commands between frames).
+    last_image: Image,
     snapshot: Snapshot,
 }
 
@@ -368,6 +378,7 @@ impl Acquisition {
             separation: None,
             velocity: Point::default(),
             tracked_by_measurement: None,
+            track_cost: None,
             hot_pixels: 0,
             refs_on: false,
             stage_link_up: true,
@@ -394,6 +405,7 @@ impl Acquisition {
             in_lock: 0,
             resume: None,
             last_t: None,
+            last_image: Image::zeros((0, 0)),
             snapshot,
         })
     }
@@ -611,6 +623,7 @@ impl Acquisition {
             }
         }
         self.update_snapshot(frame, hot.len());
+        self.last_image = image;
         fx
     }
 
@@ -653,12 +666,15 @@ impl Acquisition {
             return;
         };
         self.selected = Some(k);
+        let sigma = (b.radius / std::f64::consts::SQRT_2).max(self.cfg.min_aperture / 3.0);
+        let flux = aperture(&self.last_image, b.centroid, sigma).map_or(0.0, |m| m.1);
         self.target = Some(TargetTrack {
             raw: Some(b.centroid),
             filtered: b.centroid,
             aim: b.centroid,
             brightness: b.brightness,
             radius: b.radius,
+            flux,
             missed: 0,
         });
         self.confirmed = false;
@@ -676,30 +692,41 @@ impl Acquisition {
             return;
         };
         let window = self.cfg.target_window;
-        let found = if use_candidates {
-            self.candidates
-                .iter()
-                .enumerate()
-                .filter(|(_, b)| b.centroid.dist(t.filtered) <= window)
-                .min_by(|a, b| {
-                    a.1.centroid
-                        .dist(t.filtered)
-                        .total_cmp(&b.1.centroid.dist(t.filtered))
-                })
-                .map(|(k, b)| (Some(k), b.centroid, b.brightness, b.radius))
-        } else {
-            measure_near(
-                image,
-                t.filtered,
-                self.cfg.track_window,
-                t.radius,
-                self.cfg.detect.threshold,
-            )
-            .filter(|b| b.centroid.dist(t.filtered) <= window)
-            .map(|b| (None, b.centroid, b.brightness, b.radius))
-        };
+        // The centroid is always the intensity-weighted mean in a fixed
+        // aperture about the filtered position (paper §2.2), at least
+        // `min_aperture` in radius: an aberrated PSF may break into lumps,
+        // and a blob search would jump from one lump to another where the
+        // aperture averages them.
+        let sigma = (t.radius / std::f64::consts::SQRT_2).max(self.cfg.min_aperture / 3.0);
+        let flux_ref = t.flux;
+        let closed = !use_candidates;
+        let found = aperture(image, t.filtered, sigma)
+            .filter(|(c, flux, _)| {
+                // Closed loop: lost when the aperture holds under a quarter
+                // of the flux it had at selection.
+                let enough = if closed {
+                    *flux > 0.25 * flux_ref
+                } else {
+                    *flux > 0.0
+                };
+                c.dist(t.filtered) <= window && enough && flux.is_finite()
+            })
+            .map(|(c, flux, brightness)| {
+                // While choosing, the candidate under the target names it
+                // in the list (and gives its size).
+                let cand = if use_candidates {
+                    self.candidates
+                        .iter()
+                        .enumerate()
+                        .filter(|(_, b)| b.centroid.dist(c) <= window)
+                        .min_by(|a, b| a.1.centroid.dist(c).total_cmp(&b.1.centroid.dist(c)))
+                } else {
+                    None
+                };
+                (cand.map(|(k, _)| k), c, brightness, flux)
+            });
         match found {
-            Some((k, c, brightness, radius)) => {
+            Some((k, c, brightness, flux)) => {
                 let a = if use_candidates {
                     self.cfg.centroid_alpha
                 } else {
@@ -709,7 +736,13 @@ impl Acquisition {
                 t.raw = Some(c);
                 t.brightness = brightness;
                 if use_candidates {
-                    t.radius = radius;
+                    // The reference flux follows the star (seeing, clouds)
+                    // while the operator chooses, then stays.
+                    t.flux = if t.flux > 0.0 {
+                        0.8 * t.flux + 0.2 * flux
+                    } else {
+                        flux
+                    };
                 }
                 t.missed = 0;
                 if k.is_some() {
@@ -737,9 +770,11 @@ impl Acquisition {
         let result = identify::identify(&self.before, &self.after, &self.cfg.identify);
         match result {
             Ok(ast) => {
+                // Brightness over the local background: the star's halo
+                // raises the background near a reference, not its spot.
                 let records = ast.refs.map(|b| SpotRecord {
                     position: b.centroid,
-                    brightness: b.brightness,
+                    brightness: b.brightness - b.background,
                     radius: b.radius,
                 });
                 fx.push(info(&format!(
@@ -792,7 +827,7 @@ impl Acquisition {
                 Some(m) => {
                     measured[i] = SpotRecord {
                         position: m.centroid,
-                        brightness: m.brightness,
+                        brightness: m.brightness - m.background,
                         radius: recs[i].radius,
                     }
                 }
@@ -802,6 +837,7 @@ impl Acquisition {
         let u = tr.correct(all.then_some(&measured));
         self.snapshot.tracked_by_measurement =
             Some(u.source == crate::core::control::TrackSource::Measured);
+        self.snapshot.track_cost = Some(u.cost);
     }
 
     fn control(&mut self, _image: &Image, dt: f64, refs_lit: bool, fx: &mut Vec<Effect>) {
@@ -936,12 +972,46 @@ impl Acquisition {
         };
         if self.tracker.is_none() {
             s.tracked_by_measurement = None;
+            s.track_cost = None;
         }
         s.velocity = self.velocity;
         s.hot_pixels = hot;
         s.refs_on = self.refs_on;
         s.stage_link_up = self.link_up;
     }
+}
+
+/// Background-subtracted centroid, flux and mean brightness in an aperture
+/// of 3σ about `at` (background: the median of an annulus outside it), with
+/// two re-centring steps that may not leave the aperture.
+fn aperture(image: &Image, at: Point, sigma: f64) -> Option<(Point, f64, f64)> {
+    use crate::core::detect::blob::{annulus_median, centroid, mean_in_disc};
+    if !(at.x.is_finite() && at.y.is_finite() && sigma.is_finite() && sigma > 0.0) {
+        return None;
+    }
+    let r = (3.0 * sigma).max(2.0);
+    let bg = annulus_median(image, at, r + 1.0, r + 4.0)?;
+    let c = centroid(image, at, r, bg, 2);
+    let (ny, nx) = image.dim();
+    let mut flux = 0.0;
+    let r2 = r * r;
+    let (x0, x1) = (
+        (c.x - r).floor().max(0.0) as usize,
+        ((c.x + r).ceil() as usize).min(nx.saturating_sub(1)),
+    );
+    let (y0, y1) = (
+        (c.y - r).floor().max(0.0) as usize,
+        ((c.y + r).ceil() as usize).min(ny.saturating_sub(1)),
+    );
+    for y in y0..=y1 {
+        for x in x0..=x1 {
+            if (x as f64 - c.x).powi(2) + (y as f64 - c.y).powi(2) <= r2 {
+                flux += image[[y, x]] as f64 - bg;
+            }
+        }
+    }
+    let brightness = mean_in_disc(image, c, std::f64::consts::SQRT_2 * sigma);
+    Some((c, flux, brightness))
 }
 
 /// Re-measure one object of blob radius `radius` near `p`; nothing is found

@@ -18,7 +18,7 @@
 //! result does not depend on the thread count.
 
 use crate::core::frame::Point;
-use crate::core::sim::optics::Pupil;
+use crate::core::sim::optics::{Pupil, remove_tilt};
 use crate::core::sim::screen::{PhaseScreen, ScreenParams};
 use num_complex::Complex64;
 use rand::SeedableRng;
@@ -36,6 +36,8 @@ pub struct ContaminationSetup {
     pub mfd: f64,
     /// D/r0′ of the AO-corrected residual (the paper's model).
     pub d_over_r0_ao: f64,
+    /// Fraction of the residual tilt the AO's tip/tilt loop removes.
+    pub ao_tilt_gain: f64,
     /// Outer scale over D.
     pub l0_over_d: f64,
     /// Image period (grid side) in pixels; sets the pupil sampling
@@ -54,6 +56,7 @@ impl Default for ContaminationSetup {
             sampling: 6.3,
             mfd: 9.0,
             d_over_r0_ao: t.d_over_r0_ao.unwrap_or(t.d_over_r0),
+            ao_tilt_gain: t.ao_tilt_gain,
             l0_over_d: t.l0_over_d,
             grid: 512,
             flux_ratio: 1.0,
@@ -115,6 +118,13 @@ impl ContaminationSetup {
                 "l0_over_d",
                 self.l0_over_d.to_string(),
                 "a positive outer scale",
+            );
+        }
+        if !(0.0..=1.0).contains(&self.ao_tilt_gain) {
+            return bad(
+                "ao_tilt_gain",
+                self.ao_tilt_gain.to_string(),
+                "a fraction between 0 and 1",
             );
         }
         if !(self.flux_ratio.is_finite() && self.flux_ratio >= 0.0) {
@@ -234,6 +244,9 @@ pub fn contamination(
         let screen = PhaseScreen::from_seed(params, setup.seed.wrapping_add(1000 + r as u64));
         let x0 = (screen_n - side) as f64 / 2.0;
         screen.sample_into(x0, x0, 1.0, &mut phase);
+        if setup.ao_tilt_gain > 0.0 {
+            remove_tilt(&pupil, &mut phase, setup.ao_tilt_gain);
+        }
         let pf = pupil_field(&pupil, |i, j| phase[[j, i]] as f64);
         // The target at the origin, the fiber on it; the companion at a
         // seeded random position angle for each realization.

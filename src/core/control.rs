@@ -127,7 +127,7 @@ impl Default for TrackParams {
         Self {
             w_brightness: 1.0,
             w_radius: 1.0,
-            w_position: 0.25,
+            w_position: 0.1,
             w_shape: 10.0,
             max_cost: 1.5,
         }

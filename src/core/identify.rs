@@ -34,6 +34,15 @@ pub enum IdentifyError {
         nx: usize,
         ny: usize,
     },
+    /// Blobs enough, but no three of them look like the asterism.
+    #[error(
+        "no three of the {found} spots on the difference image look like the reference asterism (best triplet cost {best_cost:.3}, limit {max_cost:.3})"
+    )]
+    NoTriplet {
+        found: usize,
+        best_cost: f64,
+        max_cost: f64,
+    },
     #[error(transparent)]
     Detect(#[from] DetectError),
 }
@@ -76,6 +85,11 @@ pub struct IdentifyParams {
     pub fiber_offset: Point,
     /// At most this many blobs (the strongest) enter the triplet search.
     pub max_candidates: usize,
+    /// The best triplet must cost less than this. Three real reference
+    /// spots cost ~0.02 (equal spots on an equilateral triangle, slightly
+    /// different static aberrations); a triplet that borrows a star residual
+    /// or a transient costs ≳ 0.2.
+    pub max_cost: f64,
 }
 
 impl Default for IdentifyParams {
@@ -86,6 +100,7 @@ impl Default for IdentifyParams {
             cost: TripletCost::default(),
             fiber_offset: Point::new(0.0, 0.0),
             max_candidates: 40,
+            max_cost: 0.1,
         }
     }
 }
@@ -281,11 +296,23 @@ pub fn identify_difference(
     p: &IdentifyParams,
 ) -> Result<Identification, IdentifyError> {
     let peaks = blob_log(diff, &p.log)?;
+    // The references switch on: only spots brighter than their surroundings
+    // on the difference image can be references (a star that moved leaves a
+    // negative residual beside a positive one).
     let blobs: Vec<Blob> = peaks
         .iter()
         .map(|pk| measure_blob(diff, pk, &p.metrics))
+        .filter(|b| b.brightness > b.background)
         .collect();
-    select_triplet(&blobs, &p.cost, p.fiber_offset, p.max_candidates)
+    let id = select_triplet(&blobs, &p.cost, p.fiber_offset, p.max_candidates)?;
+    if id.cost.partial_cmp(&p.max_cost) != Some(std::cmp::Ordering::Less) {
+        return Err(IdentifyError::NoTriplet {
+            found: blobs.len(),
+            best_cost: id.cost,
+            max_cost: p.max_cost,
+        });
+    }
+    Ok(id)
 }
 
 /// The whole step: average, subtract, detect, pick.

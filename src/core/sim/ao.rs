@@ -43,6 +43,9 @@ pub struct AoSetup {
     pub subharmonics: bool,
     /// Fast tip/tilt gain on both images (0 = none, the paper's Fig. 1).
     pub tip_tilt_gain: f64,
+    /// The AO system's own tip/tilt removal, on the AO-on image only (the
+    /// scene's `turbulence.ao_tilt_gain`).
+    pub ao_tilt_gain: f64,
 }
 
 impl Default for AoSetup {
@@ -56,6 +59,7 @@ impl Default for AoSetup {
             screen_size: 256,
             subharmonics: t.subharmonics,
             tip_tilt_gain: 0.0,
+            ao_tilt_gain: t.ao_tilt_gain,
         }
     }
 }
@@ -120,9 +124,15 @@ pub fn ao_experiment(
         let screen = PhaseScreen::from_seed(params, seed.wrapping_add(r as u64));
         let x0 = (setup.screen_size - side) as f64 / 2.0;
         screen.sample_into(x0, x0, 1.0, &mut raw);
-        for (acc, scale) in [(&mut off, 1.0f32), (&mut on, scale_on as f32)] {
+        for (acc, scale, ao_tt) in [
+            (&mut off, 1.0f32, 0.0),
+            (&mut on, scale_on as f32, setup.ao_tilt_gain),
+        ] {
             ph.assign(&raw);
             ph.mapv_inplace(|v| v * scale);
+            if ao_tt > 0.0 {
+                remove_tilt(&pupil, &mut ph, ao_tt);
+            }
             if setup.tip_tilt_gain > 0.0 {
                 remove_tilt(&pupil, &mut ph, setup.tip_tilt_gain);
             }

@@ -40,6 +40,11 @@ pub struct Turbulence {
     pub d_over_r0: f64,
     /// D/r0′ of the paper's AO model (r0 → r0′); absent = AO off.
     pub d_over_r0_ao: Option<f64>,
+    /// Fraction of the residual image motion (tip/tilt) that the AO
+    /// system's own tip/tilt loop removes, with the r0 → r0′ model; 0 keeps
+    /// the scaled screen's full tilt. (The scene's `tip_tilt` is a separate,
+    /// fast steering mirror on top.)
+    pub ao_tilt_gain: f64,
     /// Outer scale over the telescope diameter.
     pub l0_over_d: f64,
     /// Frozen-flow wind, pupil-grid pixels per frame.
@@ -62,6 +67,7 @@ impl Default for Turbulence {
         Self {
             d_over_r0: 11.0,
             d_over_r0_ao: Some(DEFAULT_D_OVER_R0_AO),
+            ao_tilt_gain: DEFAULT_AO_TILT_GAIN,
             l0_over_d: 10.0,
             wind: Point::new(2.0, 1.3),
             screen_size: 512,
@@ -73,9 +79,14 @@ impl Default for Turbulence {
 }
 
 /// D/r0′ of the default AO model (see `ao`): normalized on-axis intensity
-/// ≈ 0.5 at D/r0 = 11 with the default screens (tilt included; with the
-/// tilt removed the same 0.5 needs D/r0′ ≈ 2.9).
-pub const DEFAULT_D_OVER_R0_AO: f64 = 1.4;
+/// ≈ 0.5 at D/r0 = 11 with the default screens and the AO's tip/tilt loop
+/// removing 80% of the residual tilt (with the full tilt left in, 0.5 needs
+/// D/r0′ ≈ 1.4; with all of it removed, ≈ 2.9).
+pub const DEFAULT_D_OVER_R0_AO: f64 = 2.0;
+
+/// Default fraction of the residual tilt removed by the AO's own tip/tilt
+/// loop.
+pub const DEFAULT_AO_TILT_GAIN: f64 = 0.5;
 
 /// The target star.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -361,6 +372,15 @@ impl Scene {
             pos("turbulence.d_over_r0_ao", a)?;
         }
         pos("turbulence.l0_over_d", t.l0_over_d)?;
+        if !(0.0..=1.0).contains(&t.ao_tilt_gain) {
+            return Err(invalid(
+                "turbulence.ao_tilt_gain",
+                format!(
+                    "expected a fraction between 0 and 1, got {}",
+                    t.ao_tilt_gain
+                ),
+            ));
+        }
         if let Some(n) = t.fourier_actuators
             && !(n.is_finite() && n >= 1.0 && n <= self.pupil_diameter())
         {

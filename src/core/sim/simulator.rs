@@ -166,6 +166,8 @@ pub struct Simulator {
     screen: PhaseScreen,
     phase: Array2<f32>,
     ao_scale: f64,
+    /// The AO system's own tip/tilt removal (0 when AO is off).
+    ao_tilt_gain: f64,
     boil: Option<Boiling>,
     refs: RefSpots,
     detector: Detector,
@@ -206,6 +208,10 @@ impl Simulator {
             (Some(_), _) | (None, None) => 1.0,
             (None, Some(a)) => (a / t.d_over_r0).powf(5.0 / 6.0),
         };
+        let ao_tilt_gain = match (t.fourier_actuators, t.d_over_r0_ao) {
+            (None, Some(_)) => t.ao_tilt_gain,
+            _ => 0.0,
+        };
         let detector = Detector::new(scene.detector.clone(), n, n);
         let stage = StageModel::new(scene.stage.clone(), scene.fiber_start);
         Ok(Self {
@@ -214,6 +220,7 @@ impl Simulator {
             screen,
             phase: Array2::zeros((side, side)),
             ao_scale,
+            ao_tilt_gain,
             boil,
             detector,
             noise: ChaCha8Rng::seed_from_u64(seed ^ NOISE_STREAM),
@@ -327,6 +334,9 @@ impl Simulator {
                 b.other.sample_into(0.0, 0.0, self.ao_scale * s, &mut b.buf);
                 self.phase += &b.buf;
             }
+        }
+        if self.ao_tilt_gain > 0.0 {
+            remove_tilt(self.engine.pupil(), &mut self.phase, self.ao_tilt_gain);
         }
         if let Some(tt) = &self.scene.tip_tilt {
             remove_tilt(self.engine.pupil(), &mut self.phase, tt.gain);
