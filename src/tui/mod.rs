@@ -12,6 +12,12 @@
 //!   draws.
 //! - [`style_map`]: a text picture of a buffer's colours, for snapshots.
 //!
+//! The application on top: [`app`] (state, keys and clicks in, requests
+//! out), [`keys`] (the one key table), [`layout`], [`panel`] and
+//! [`charts`] (the screen), [`driver`] (the frame source behind two
+//! channels), [`terminal`] (raw mode, events, restore) and [`measure`]
+//! (draw time and bytes per frame for `bench`).
+//!
 //! A frame is drawn in three steps, each reusable: [`stretch::LevelMap`]
 //! (limits and stretch, once per frame), [`colormap::ColorLut`] (once per
 //! colormap or theme change), and [`image_view::ImageView`] (per draw,
@@ -19,10 +25,18 @@
 //! The image is shown as ds9 shows it, row 0 at the bottom, unless
 //! [`image_view::Viewport::y_up`] is turned off.
 
+pub mod app;
 pub mod bandwidth;
+pub mod charts;
 pub mod colormap;
+pub mod driver;
 pub mod image_view;
+pub mod keys;
+pub mod layout;
+pub mod measure;
 pub mod overlay;
+pub mod panel;
 pub mod stretch;
 pub mod style_map;
+pub mod terminal;
 pub mod theme;

@@ -1,0 +1,494 @@
+//! The interface's state: what is shown (the last frame and snapshot, the
+//! chart histories, the messages), how (zoom, pan, stretch, colormap,
+//! render mode, theme, help), and what the operator's keys and clicks turn
+//! into. No terminal in here: keys and clicks go in, [`Request`]s for the
+//! frame source come out, and [`crate::tui::layout::draw`] draws the state
+//! into any ratatui buffer, so tests drive it frame by frame.
+
+use crate::core::acquire::{Command, Level, Phase, Snapshot};
+use crate::core::frame::{Frame, Point};
+use crate::core::telemetry::TelemetryRow;
+use crate::tui::colormap::{ColorLut, Colormap};
+use crate::tui::driver::{Stats, Update};
+use crate::tui::image_view::{
+    DEFAULT_DEADBAND, DEFAULT_LEVELS, DotMemory, RenderMode, ViewMap, Viewport,
+};
+use crate::tui::keys::{self, Action};
+use crate::tui::overlay::Mark;
+use crate::tui::stretch::{LevelMap, Limits, StretchParams, ZScaleParams};
+use crate::tui::theme::Theme;
+use crossterm::event::KeyEvent;
+use std::collections::VecDeque;
+use std::sync::Arc;
+
+/// What the interface asks of the frame source.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Request {
+    Command(Command),
+    Pause(bool),
+    Quit,
+}
+
+/// One chart sample (time in seconds; NaN where unknown).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Sample {
+    pub t: f64,
+    pub sep_px: f64,
+    pub sep_mfd: f64,
+    pub eta: f64,
+    pub r: f64,
+    pub r_avg: f64,
+}
+
+/// The interface state.
+pub struct App {
+    pub theme: Theme,
+    /// Themes the theme key cycles through.
+    pub themes: Vec<Theme>,
+    pub truecolor: bool,
+    pub frame: Option<Arc<Frame>>,
+    pub snapshot: Option<Snapshot>,
+    pub last_row: Option<TelemetryRow>,
+    pub stats: Stats,
+    pub history: VecDeque<Sample>,
+    /// Seconds of history the charts show.
+    pub chart_window: f64,
+    /// Mode-field diameter, pixels (MFD units).
+    pub mfd: f64,
+    /// The candidate under the highlight (index into the snapshot's list)
+    /// and where it was, so the highlight follows it when the list reorders.
+    pub highlight: usize,
+    highlight_at: Option<Point>,
+    /// `None`: fit the whole image.
+    pub view: Option<Viewport>,
+    pub mode: RenderMode,
+    pub stretch: StretchParams,
+    pub colormap: Colormap,
+    pub show_help: bool,
+    pub paused: bool,
+    /// Newest last.
+    pub messages: VecDeque<(Level, String)>,
+    /// Something changed since the last draw.
+    pub dirty: bool,
+    /// The image changed since the last draw (a new frame or view).
+    pub image_dirty: bool,
+    /// The level map of the current frame (limits computed once per frame).
+    pub levels: Option<LevelMap>,
+    pub lut: ColorLut,
+    pub memory: DotMemory,
+    /// The image's pixel ↔ cell map of the last draw (for mouse clicks).
+    pub image_map: Option<ViewMap>,
+    /// Frames received and shown.
+    pub received: u64,
+    pub shown: u64,
+    /// Index of the frame the last draw showed.
+    pub last_drawn: Option<u64>,
+}
+
+impl App {
+    /// History kept for the charts.
+    pub const HISTORY: usize = 1200;
+    /// Messages kept.
+    pub const MESSAGES: usize = 8;
+
+    pub fn new(theme: Theme, truecolor: bool, mode: RenderMode) -> App {
+        let theme = if truecolor { theme } else { theme.to_256() };
+        let colormap = theme.colormap;
+        let lut = theme.lut(Some(colormap), DEFAULT_LEVELS, truecolor);
+        App {
+            themes: Vec::new(),
+            truecolor,
+            frame: None,
+            snapshot: None,
+            last_row: None,
+            stats: Stats::default(),
+            history: VecDeque::new(),
+            chart_window: 20.0,
+            mfd: 9.0,
+            highlight: 0,
+            highlight_at: None,
+            view: None,
+            mode,
+            stretch: Self::default_stretch(),
+            colormap,
+            show_help: false,
+            paused: false,
+            messages: VecDeque::new(),
+            dirty: true,
+            image_dirty: true,
+            levels: None,
+            lut,
+            memory: DotMemory::new(DEFAULT_DEADBAND),
+            image_map: None,
+            received: 0,
+            shown: 0,
+            last_drawn: None,
+            theme,
+        }
+    }
+
+    /// The display stretch the interface starts with: min-max limits and
+    /// ds9's log stretch, which shows a bright star's AO halo and speckles
+    /// (zscale, one key away, saturates them to white).
+    pub fn default_stretch() -> StretchParams {
+        StretchParams {
+            limits: Limits::MinMax,
+            stretch: crate::tui::stretch::Stretch::LOG,
+        }
+    }
+
+    /// The current phase (detecting before the first frame).
+    pub fn phase(&self) -> Phase {
+        self.snapshot
+            .as_ref()
+            .map_or(Phase::Detecting, |s| s.phase.clone())
+    }
+
+    /// Take in one processed frame.
+    pub fn on_update(&mut self, u: Update) {
+        self.received += 1;
+        for m in u.messages {
+            self.push_message(m.0, m.1);
+        }
+        let row = &u.telemetry;
+        self.history.push_back(Sample {
+            t: row.t,
+            sep_px: row.separation_px,
+            sep_mfd: row.separation_mfd,
+            eta: row.eta,
+            r: row.r,
+            r_avg: row.r_avg10,
+        });
+        while self.history.len() > Self::HISTORY {
+            self.history.pop_front();
+        }
+        self.levels = Some(LevelMap::for_image(
+            &u.frame.image,
+            &self.stretch,
+            DEFAULT_LEVELS,
+        ));
+        self.snapshot = Some(u.snapshot);
+        self.last_row = Some(u.telemetry);
+        self.frame = Some(u.frame);
+        self.stats = u.stats;
+        self.follow_highlight();
+        self.dirty = true;
+        self.image_dirty = true;
+    }
+
+    pub fn push_message(&mut self, level: Level, text: String) {
+        self.messages.push_back((level, text));
+        while self.messages.len() > Self::MESSAGES {
+            self.messages.pop_front();
+        }
+        self.dirty = true;
+    }
+
+    /// Keep the highlight on the same object when the candidate list is
+    /// rebuilt: the candidate nearest where it was, within a few pixels.
+    fn follow_highlight(&mut self) {
+        let Some(s) = &self.snapshot else { return };
+        let n = s.candidates.len();
+        if n == 0 {
+            self.highlight = 0;
+            return;
+        }
+        if let Some(p) = self.highlight_at {
+            let best = s
+                .candidates
+                .iter()
+                .enumerate()
+                .min_by(|a, b| a.1.centroid.dist(p).total_cmp(&b.1.centroid.dist(p)));
+            if let Some((k, b)) = best
+                && b.centroid.dist(p) <= 5.0
+            {
+                self.highlight = k;
+            }
+        }
+        self.highlight = self.highlight.min(n - 1);
+        self.highlight_at = Some(s.candidates[self.highlight].centroid);
+    }
+
+    fn set_highlight(&mut self, k: usize) {
+        self.highlight = k;
+        self.highlight_at = self
+            .snapshot
+            .as_ref()
+            .and_then(|s| s.candidates.get(k))
+            .map(|b| b.centroid);
+        self.dirty = true;
+    }
+
+    fn candidates_len(&self) -> usize {
+        self.snapshot.as_ref().map_or(0, |s| s.candidates.len())
+    }
+
+    /// A key pressed: what the source must do (the view changes here).
+    pub fn handle_key(&mut self, ev: &KeyEvent) -> Vec<Request> {
+        match keys::binding_for(ev) {
+            Some(b) => {
+                let phase = self.phase();
+                if !b.when.applies(&phase) {
+                    self.push_message(
+                        Level::Warn,
+                        format!("'{}' is not available while {}", b.help, phase.name()),
+                    );
+                    return Vec::new();
+                }
+                self.act(b.action)
+            }
+            None => Vec::new(),
+        }
+    }
+
+    /// Carry out an action.
+    pub fn act(&mut self, action: Action) -> Vec<Request> {
+        self.dirty = true;
+        let cmd = |c: Command| vec![Request::Command(c)];
+        let phase = self.phase();
+        match action {
+            Action::Quit => vec![Request::Quit],
+            Action::Help => {
+                self.show_help = !self.show_help;
+                Vec::new()
+            }
+            Action::NextCandidate | Action::PrevCandidate => {
+                let n = self.candidates_len();
+                if n > 0 {
+                    let k = if action == Action::NextCandidate {
+                        (self.highlight + 1) % n
+                    } else {
+                        (self.highlight + n - 1) % n
+                    };
+                    self.set_highlight(k);
+                }
+                Vec::new()
+            }
+            Action::SelectOrConfirm => {
+                let selected = self.snapshot.as_ref().and_then(|s| s.selected);
+                if self.candidates_len() == 0 {
+                    self.push_message(Level::Warn, "no candidate to select".into());
+                    Vec::new()
+                } else if phase == Phase::TargetSelected && selected == Some(self.highlight) {
+                    cmd(Command::Confirm)
+                } else {
+                    cmd(Command::Select(self.highlight))
+                }
+            }
+            Action::RaiseThreshold => cmd(Command::RaiseThreshold),
+            Action::LowerThreshold => cmd(Command::LowerThreshold),
+            Action::RaiseMinRadius => cmd(Command::RaiseMinSigma),
+            Action::LowerMinRadius => cmd(Command::LowerMinSigma),
+            Action::RaiseMaxRadius => cmd(Command::RaiseMaxSigma),
+            Action::LowerMaxRadius => cmd(Command::LowerMaxSigma),
+            Action::ToggleRefs => {
+                let on = self.snapshot.as_ref().is_some_and(|s| s.refs_on);
+                cmd(if on {
+                    Command::RefsOff
+                } else {
+                    Command::RefsOn
+                })
+            }
+            Action::ToggleAlign => cmd(if matches!(phase, Phase::Aligning | Phase::Holding) {
+                Command::StopAlign
+            } else {
+                Command::StartAlign
+            }),
+            Action::Abort => cmd(Command::Abort),
+            Action::Pause => {
+                self.paused = !self.paused;
+                vec![Request::Pause(self.paused)]
+            }
+            Action::RenderMode => {
+                self.mode = match self.mode {
+                    RenderMode::HalfBlock => RenderMode::BRAILLE,
+                    RenderMode::Braille(_) => RenderMode::HalfBlock,
+                };
+                self.view_changed();
+                Vec::new()
+            }
+            Action::Stretch => {
+                self.stretch.stretch = self.stretch.stretch.cycle();
+                self.relevel();
+                Vec::new()
+            }
+            Action::Limits => {
+                self.stretch.limits = match self.stretch.limits {
+                    Limits::ZScale(_) => Limits::MinMax,
+                    _ => Limits::ZScale(ZScaleParams::default()),
+                };
+                self.relevel();
+                Vec::new()
+            }
+            Action::Colormap => {
+                self.colormap = self.colormap.cycle();
+                self.relut();
+                Vec::new()
+            }
+            Action::ZoomIn | Action::ZoomOut => {
+                let mut v = self.current_view();
+                if action == Action::ZoomIn {
+                    v.zoom_in()
+                } else {
+                    v.zoom_out()
+                }
+                self.view = Some(v);
+                self.view_changed();
+                Vec::new()
+            }
+            Action::PanLeft | Action::PanRight | Action::PanUp | Action::PanDown => {
+                let mut v = self.current_view();
+                let step = 4;
+                let (r, d) = match action {
+                    Action::PanLeft => (-step, 0),
+                    Action::PanRight => (step, 0),
+                    Action::PanUp => (0, -step),
+                    _ => (0, step),
+                };
+                v.pan_cells(r, d, self.mode);
+                self.view = Some(v);
+                self.view_changed();
+                Vec::new()
+            }
+            Action::ResetView => {
+                self.view = None;
+                self.view_changed();
+                Vec::new()
+            }
+            Action::Theme => {
+                if !self.themes.is_empty() {
+                    let k = self
+                        .themes
+                        .iter()
+                        .position(|t| t.name == self.theme.name)
+                        .map_or(0, |k| (k + 1) % self.themes.len());
+                    let t = self.themes[k].clone();
+                    self.theme = if self.truecolor { t } else { t.to_256() };
+                    self.colormap = self.theme.colormap;
+                    self.relut();
+                    self.push_message(Level::Info, format!("theme: {}", self.theme.name));
+                }
+                Vec::new()
+            }
+        }
+    }
+
+    /// A mouse click at terminal cell (`col`, `row`): select the candidate
+    /// under it (the nearest within its radius plus a cell).
+    pub fn click(&mut self, col: u16, row: u16) -> Vec<Request> {
+        let Some(map) = self.image_map else {
+            return Vec::new();
+        };
+        let Some(p) = map.cell_to_image(col, row) else {
+            return Vec::new();
+        };
+        if !keys::When::Choosing.applies(&self.phase()) {
+            return Vec::new();
+        }
+        let (dx, dy) = map.mode.dots_per_cell();
+        let cell_px = (dx.max(dy) as f64) / map.view.zoom;
+        let Some(s) = &self.snapshot else {
+            return Vec::new();
+        };
+        let hit = s
+            .candidates
+            .iter()
+            .enumerate()
+            .map(|(k, b)| (k, b.centroid.dist(p), b.radius))
+            .filter(|&(_, d, r)| d <= r + cell_px)
+            .min_by(|a, b| a.1.total_cmp(&b.1));
+        match hit {
+            Some((k, _, _)) => {
+                self.set_highlight(k);
+                vec![Request::Command(Command::Select(k))]
+            }
+            None => Vec::new(),
+        }
+    }
+
+    /// The viewport in use (the fit when none was set), for `area`.
+    pub fn current_view(&self) -> Viewport {
+        if let Some(v) = self.view {
+            return v;
+        }
+        match (&self.frame, self.image_map) {
+            (Some(f), Some(m)) => Viewport::fit(f.nx(), f.ny(), m.area, self.mode),
+            (Some(f), None) => Viewport::centered(f.nx(), f.ny()),
+            _ => Viewport::centered(256, 256),
+        }
+    }
+
+    fn view_changed(&mut self) {
+        self.memory.clear();
+        self.image_dirty = true;
+    }
+
+    fn relevel(&mut self) {
+        if let Some(f) = &self.frame {
+            self.levels = Some(LevelMap::for_image(&f.image, &self.stretch, DEFAULT_LEVELS));
+        }
+        self.view_changed();
+    }
+
+    fn relut(&mut self) {
+        self.lut = self
+            .theme
+            .lut(Some(self.colormap), DEFAULT_LEVELS, self.truecolor);
+        self.view_changed();
+    }
+
+    /// The overlay marks for the current snapshot (Fig. 3): red circles on
+    /// the candidates while they matter, the selection ring on the
+    /// highlighted one, the cyan + on the filtered centroid, lime circles
+    /// on the references and a lime X on the science fiber, and a diamond
+    /// on a binary companion.
+    pub fn marks(&self) -> Vec<Mark> {
+        let mut marks = Vec::new();
+        let Some(s) = &self.snapshot else {
+            return marks;
+        };
+        let phase = &s.phase;
+        let before_loop = keys::When::BeforeLoop.applies(phase);
+        let choosing = keys::When::Choosing.applies(phase);
+        // A companion the frame knows of (simulated frames): the candidate
+        // on it gets the companion's mark instead of a red circle.
+        let companion = self.frame.as_ref().and_then(|f| {
+            f.fields
+                .iter()
+                .find(|sf| sf.name == "companion")
+                .map(|sf| sf.position)
+        });
+        let comp_k = companion.and_then(|p| {
+            s.candidates
+                .iter()
+                .enumerate()
+                .filter(|(k, b)| Some(*k) != s.selected && b.centroid.dist(p) <= b.radius + 2.0)
+                .min_by(|a, b| a.1.centroid.dist(p).total_cmp(&b.1.centroid.dist(p)))
+                .map(|(k, _)| k)
+        });
+        if before_loop {
+            for (k, b) in s.candidates.iter().enumerate() {
+                if Some(k) == comp_k {
+                    marks.push(Mark::companion(b.centroid).with_label("comp"));
+                } else if Some(k) != s.selected || s.target.is_none() {
+                    marks.push(Mark::candidate(b.centroid, b.radius).with_label(k.to_string()));
+                }
+            }
+        }
+        if choosing && let Some(b) = s.candidates.get(self.highlight) {
+            marks.push(Mark::selection(b.centroid, b.radius));
+        }
+        if let Some(r) = &s.references {
+            for p in r {
+                marks.push(Mark::reference(*p, 2.5));
+            }
+        }
+        if let Some(f) = s.fiber {
+            marks.push(Mark::fiber(f));
+        }
+        if let Some(t) = &s.target {
+            marks.push(Mark::centroid(t.filtered));
+        }
+        marks
+    }
+}

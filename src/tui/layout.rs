@@ -1,0 +1,228 @@
+//! The screen: the acquisition image as large as the terminal allows, the
+//! side panel and the two live charts on the right, a footer with the
+//! newest message and the key hints of the current phase, and the `?` help
+//! overlay over everything. [`draw`] is the whole picture from the
+//! [`App`] state; it works on any ratatui backend (tests use
+//! `TestBackend`).
+
+use crate::core::acquire::Level;
+use crate::tui::app::App;
+use crate::tui::image_view::{ImageView, Viewport};
+use crate::tui::keys;
+use crate::tui::{charts, panel};
+use ratatui::Frame;
+use ratatui::buffer::Buffer;
+use ratatui::layout::{Constraint, Layout, Rect};
+use ratatui::style::{Modifier, Style};
+use ratatui::text::{Line, Span};
+use ratatui::widgets::{Block, Borders, Clear, Paragraph, Widget, Wrap};
+
+/// The smallest terminal the interface draws in, (columns, rows).
+pub const MIN_SIZE: (u16, u16) = (80, 24);
+/// Width of the side panel and charts column.
+pub const SIDE_WIDTH: u16 = 38;
+
+/// The areas of one screen.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Areas {
+    pub image: Rect,
+    pub panel: Rect,
+    pub separation: Rect,
+    pub coupling: Rect,
+    pub footer: Rect,
+}
+
+/// Split the screen (`None` when it is too small).
+pub fn areas(area: Rect) -> Option<Areas> {
+    if area.width < MIN_SIZE.0 || area.height < MIN_SIZE.1 {
+        return None;
+    }
+    let [body, footer] = Layout::vertical([Constraint::Min(1), Constraint::Length(2)]).areas(area);
+    let [image, side] =
+        Layout::horizontal([Constraint::Min(1), Constraint::Length(SIDE_WIDTH)]).areas(body);
+    let chart_h = ((side.height as i32 - 19).max(10) / 2) as u16;
+    let [panel, separation, coupling] = Layout::vertical([
+        Constraint::Min(panel::STATUS_LINES + 3),
+        Constraint::Length(chart_h),
+        Constraint::Length(chart_h),
+    ])
+    .areas(side);
+    Some(Areas {
+        image,
+        panel,
+        separation,
+        coupling,
+        footer,
+    })
+}
+
+/// Draw the whole interface.
+pub fn draw(app: &mut App, f: &mut Frame) {
+    let area = f.area();
+    draw_buffer(app, area, f.buffer_mut());
+}
+
+/// Draw the whole interface into `buf` over `area`.
+pub fn draw_buffer(app: &mut App, area: Rect, buf: &mut Buffer) {
+    let Some(a) = areas(area) else {
+        too_small(app, area, buf);
+        app.image_map = None;
+        return;
+    };
+    draw_image(app, a.image, buf);
+    panel::render(app, a.panel, buf);
+    charts::render_separation(app, a.separation, buf);
+    charts::render_coupling(app, a.coupling, buf);
+    footer(app, a.footer, buf);
+    if app.show_help {
+        help(app, area, buf);
+    }
+    app.dirty = false;
+    app.image_dirty = false;
+}
+
+fn draw_image(app: &mut App, area: Rect, buf: &mut Buffer) {
+    let s = &app.theme.slots;
+    let block = Block::default()
+        .borders(Borders::ALL)
+        .border_style(Style::default().fg(s.border));
+    let inner = block.inner(area);
+    let frame = app.frame.clone();
+    let view = frame.as_ref().map(|f| {
+        app.view
+            .unwrap_or_else(|| Viewport::fit(f.nx(), f.ny(), inner, app.mode))
+    });
+    let title = format!(
+        " camera{} · {} · {} {} · {}{} ",
+        app.snapshot
+            .as_ref()
+            .map_or(String::new(), |s| format!(" frame {}", s.frame)),
+        app.mode.name(),
+        match app.stretch.limits {
+            crate::tui::stretch::Limits::ZScale(_) => "zscale",
+            crate::tui::stretch::Limits::MinMax => "min-max",
+            crate::tui::stretch::Limits::Percentile { .. } => "percentile",
+            crate::tui::stretch::Limits::Manual { .. } => "fixed",
+        },
+        app.stretch.stretch.name(),
+        app.colormap.name(),
+        view.map_or(String::new(), |v| format!(" · zoom {:.2}", v.zoom)),
+    );
+    block
+        .title(Span::styled(title, Style::default().fg(s.text)))
+        .render(area, buf);
+    let (Some(frame), Some(view), Some(levels)) = (frame, view, app.levels.as_ref()) else {
+        Paragraph::new(Span::styled(
+            "waiting for the camera…",
+            Style::default().fg(s.muted),
+        ))
+        .render(inner, buf);
+        return;
+    };
+    let marks = app.marks();
+    let widget = ImageView::new(&frame.image, levels, &app.lut, view, app.mode)
+        .marks(&marks)
+        .colors(app.theme.overlay_colors());
+    app.image_map = Some(widget.map(inner));
+    ratatui::widgets::StatefulWidget::render(&widget, inner, buf, &mut app.memory);
+    if app.last_drawn != Some(frame.meta.index) {
+        app.last_drawn = Some(frame.meta.index);
+        app.shown += 1;
+    }
+}
+
+fn footer(app: &App, area: Rect, buf: &mut Buffer) {
+    let s = &app.theme.slots;
+    let [msg, hints] = Layout::vertical([Constraint::Length(1), Constraint::Length(1)]).areas(area);
+    if let Some((level, text)) = app.messages.back() {
+        let fg = match level {
+            Level::Info => s.text,
+            Level::Warn => s.warning,
+            Level::Error => s.error,
+        };
+        Paragraph::new(Span::styled(format!(" {text}"), Style::default().fg(fg))).render(msg, buf);
+    }
+    let mut spans = vec![Span::raw(" ")];
+    for (key, hint) in keys::footer_hints(&app.phase()) {
+        spans.push(Span::styled(
+            key,
+            Style::default()
+                .fg(s.selection)
+                .add_modifier(Modifier::BOLD),
+        ));
+        spans.push(Span::styled(
+            format!(" {hint}  "),
+            Style::default().fg(s.muted),
+        ));
+    }
+    Paragraph::new(Line::from(spans)).render(hints, buf);
+}
+
+/// The help overlay: one line per key-table row.
+fn help(app: &App, area: Rect, buf: &mut Buffer) {
+    let s = &app.theme.slots;
+    let lines = keys::help_lines();
+    let w = (lines.iter().map(|l| l.chars().count()).max().unwrap_or(0) as u16 + 4)
+        .min(area.width.saturating_sub(2));
+    let h = (lines.len() as u16 + 2).min(area.height);
+    let r = Rect::new(
+        area.x + (area.width - w) / 2,
+        area.y + (area.height - h) / 2,
+        w,
+        h,
+    );
+    Clear.render(r, buf);
+    let block = Block::default()
+        .borders(Borders::ALL)
+        .border_style(Style::default().fg(s.selection))
+        .title(Span::styled(
+            " keys (? to close) ",
+            Style::default().fg(s.selection),
+        ));
+    let text: Vec<Line> = lines
+        .into_iter()
+        .map(|l| {
+            let (k, rest) = l.split_at(
+                l.char_indices()
+                    .nth(keys::HELP_KEY_WIDTH)
+                    .map_or(l.len(), |(i, _)| i),
+            );
+            Line::from(vec![
+                Span::styled(
+                    format!(" {k}"),
+                    Style::default()
+                        .fg(s.selection)
+                        .add_modifier(Modifier::BOLD),
+                ),
+                Span::styled(rest.to_string(), Style::default().fg(s.text)),
+            ])
+        })
+        .collect();
+    Paragraph::new(text).block(block).render(r, buf);
+}
+
+/// The too-small screen: what the size is and what is needed.
+fn too_small(app: &App, area: Rect, buf: &mut Buffer) {
+    let s = &app.theme.slots;
+    let text = vec![
+        Line::from(Span::styled(
+            "Terminal too small",
+            Style::default().fg(s.warning).add_modifier(Modifier::BOLD),
+        )),
+        Line::from(Span::styled(
+            format!(
+                "{}×{} cells; smfcouple needs at least {}×{}.",
+                area.width, area.height, MIN_SIZE.0, MIN_SIZE.1
+            ),
+            Style::default().fg(s.text),
+        )),
+        Line::from(Span::styled(
+            "Enlarge the window, or press q to quit.",
+            Style::default().fg(s.muted),
+        )),
+    ];
+    Clear.render(area, buf);
+    Paragraph::new(text)
+        .wrap(Wrap { trim: true })
+        .render(area, buf);
+}

@@ -1,0 +1,222 @@
+//! The side panel: the sequence state, the detection thresholds, the
+//! target's filtered centroid, the fiber, the separation in pixels and MFD,
+//! η and R, the frame counters, and the candidate list (brightest first,
+//! with brightness and radius) with the highlight and the selection.
+
+use crate::core::acquire::Phase;
+use crate::tui::app::App;
+use ratatui::buffer::Buffer;
+use ratatui::layout::Rect;
+use ratatui::style::{Color, Modifier, Style};
+use ratatui::text::{Line, Span};
+use ratatui::widgets::{Block, Borders, Paragraph, Widget};
+
+/// Lines of the status part (without the candidate list).
+pub const STATUS_LINES: u16 = 10;
+
+/// The colour the phase is written in.
+pub fn phase_color(app: &App, phase: &Phase) -> Color {
+    let s = &app.theme.slots;
+    match phase {
+        Phase::Holding => s.reference,
+        Phase::Aligning | Phase::Identified => s.target,
+        Phase::Safe(_) => s.warning,
+        Phase::Failed(_) => s.error,
+        _ => s.text,
+    }
+}
+
+fn fmt_point(p: Option<crate::core::frame::Point>) -> String {
+    match p {
+        Some(p) if p.x.is_finite() && p.y.is_finite() => format!("({:.1}, {:.1})", p.x, p.y),
+        _ => "—".into(),
+    }
+}
+
+fn fmt_num(v: f64, prec: usize) -> String {
+    if v.is_finite() {
+        format!("{v:.prec$}")
+    } else {
+        "—".into()
+    }
+}
+
+/// Draw the panel into `area`.
+pub fn render(app: &App, area: Rect, buf: &mut Buffer) {
+    let s = &app.theme.slots;
+    let label = Style::default().fg(s.muted);
+    let text = Style::default().fg(s.text);
+    let block = Block::default()
+        .borders(Borders::ALL)
+        .border_style(Style::default().fg(s.border))
+        .title(Span::styled(" sequence ", text));
+    let inner = block.inner(area);
+    block.render(area, buf);
+    let phase = app.phase();
+    let kv = |k: &str, v: String, style: Style| {
+        Line::from(vec![
+            Span::styled(format!("{k:<9}"), label),
+            Span::styled(v, style),
+        ])
+    };
+    let mut lines = Vec::new();
+    let mut state = phase.name().replace('_', " ");
+    if app.paused {
+        state.push_str(" (paused)");
+    }
+    lines.push(kv(
+        "state",
+        state,
+        Style::default()
+            .fg(phase_color(app, &phase))
+            .add_modifier(Modifier::BOLD),
+    ));
+    if let Phase::Safe(why) | Phase::Failed(why) = &phase {
+        lines.push(Line::from(Span::styled(
+            format!("  {why}"),
+            Style::default().fg(s.warning),
+        )));
+    }
+    let snap = app.snapshot.as_ref();
+    let (frame, t) = snap.map_or((0, 0.0), |s| (s.frame, s.t));
+    lines.push(kv(
+        "frame",
+        format!("{frame}  t {t:.2} s  {:.1} fps", app.stats.fps),
+        text,
+    ));
+    lines.push(kv(
+        "frames",
+        format!(
+            "{} made, {} shown, {} dropped",
+            app.stats.produced, app.shown, app.stats.display_dropped
+        ),
+        text,
+    ));
+    if let Some(sn) = snap {
+        let p = &sn.params;
+        let r2 = std::f64::consts::SQRT_2;
+        lines.push(kv(
+            "min I",
+            format!(
+                "{:.1} ADU  r {:.2}–{:.2} px",
+                p.threshold,
+                p.min_sigma * r2,
+                p.max_sigma * r2
+            ),
+            text,
+        ));
+        let link = if sn.stage_link_up {
+            Span::styled("up", text)
+        } else {
+            Span::styled(
+                "DOWN",
+                Style::default().fg(s.error).add_modifier(Modifier::BOLD),
+            )
+        };
+        lines.push(Line::from(vec![
+            Span::styled(format!("{:<9}", "refs"), label),
+            Span::styled(if sn.refs_on { "on " } else { "off" }, text),
+            Span::styled("   stage link ", label),
+            link,
+        ]));
+        lines.push(kv(
+            "target",
+            fmt_point(sn.target.as_ref().map(|t| t.filtered)),
+            Style::default().fg(s.target),
+        ));
+        lines.push(kv(
+            "fiber",
+            fmt_point(sn.fiber),
+            Style::default().fg(s.fiber),
+        ));
+        let sep = sn.separation.unwrap_or(f64::NAN);
+        lines.push(kv(
+            "sep",
+            format!("{} px  {} MFD", fmt_num(sep, 2), fmt_num(sep / app.mfd, 3)),
+            Style::default().fg(s.plot_separation),
+        ));
+        let row = app.last_row.as_ref();
+        let g = |f: fn(&crate::core::telemetry::TelemetryRow) -> f64| row.map_or(f64::NAN, f);
+        lines.push(kv(
+            "η  R",
+            format!(
+                "{}  {}  avg10 {}",
+                fmt_num(g(|r| r.eta), 3),
+                fmt_num(g(|r| r.r), 3),
+                fmt_num(g(|r| r.r_avg10), 3)
+            ),
+            Style::default().fg(s.plot_r),
+        ));
+        if crate::tui::keys::When::Loop.applies(&phase) {
+            let how = match sn.tracked_by_measurement {
+                Some(true) => "measured",
+                Some(false) => "predicted",
+                None => "",
+            };
+            lines.push(Line::from(Span::styled(
+                format!("references ({how})"),
+                label,
+            )));
+            for (k, p) in sn.references.iter().flatten().enumerate() {
+                lines.push(Line::from(Span::styled(
+                    format!("  {}  ({:>5.1},{:>5.1})", k + 1, p.x, p.y),
+                    Style::default().fg(s.reference),
+                )));
+            }
+            let v = sn.velocity;
+            lines.push(kv(
+                "stage v",
+                format!("({:.1}, {:.1}) px/s", v.x, v.y),
+                text,
+            ));
+            lines.push(kv("hot px", format!("{}", sn.hot_pixels), text));
+        } else {
+            candidate_list(app, sn, &phase, inner.height, &mut lines);
+        }
+    } else {
+        lines.push(Line::from(Span::styled(
+            "waiting for the first frame…",
+            label,
+        )));
+    }
+    Paragraph::new(lines).render(inner, buf);
+}
+
+/// The candidate list, brightest first, scrolled to keep the highlight in
+/// view.
+fn candidate_list(
+    app: &App,
+    sn: &crate::core::acquire::Snapshot,
+    phase: &Phase,
+    height: u16,
+    lines: &mut Vec<Line<'static>>,
+) {
+    let s = &app.theme.slots;
+    lines.push(Line::from(Span::styled(
+        format!("candidates {:<3}     I ADU   r px", sn.candidates.len()),
+        Style::default().fg(s.muted),
+    )));
+    let room = (height as usize).saturating_sub(lines.len());
+    let first = app.highlight.saturating_sub(room.saturating_sub(1));
+    for (k, b) in sn.candidates.iter().enumerate().skip(first).take(room) {
+        let hl = k == app.highlight && crate::tui::keys::When::Choosing.applies(phase);
+        let sel = Some(k) == sn.selected && sn.target.is_some();
+        let mark = match (hl, sel) {
+            (true, true) => ">*",
+            (true, false) => "> ",
+            (false, true) => " *",
+            _ => "  ",
+        };
+        let mut style = Style::default().fg(if sel { s.target } else { s.candidate });
+        if hl {
+            style = style.fg(s.selection).add_modifier(Modifier::BOLD);
+        }
+        lines.push(Line::from(Span::styled(
+            format!(
+                "{mark}{k:>2} ({:>5.1},{:>5.1}) {:>7.0} {:>4.1}",
+                b.centroid.x, b.centroid.y, b.brightness, b.radius
+            ),
+            style,
+        )));
+    }
+}
