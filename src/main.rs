@@ -2,7 +2,7 @@
 //! reports errors (anyhow at this edge; the library's errors name the file,
 //! frame or field at fault).
 
-use clap::{CommandFactory, Parser, Subcommand};
+use clap::{Parser, Subcommand};
 use smfcouple::commands;
 
 /// Couple starlight into a single-mode fiber behind adaptive optics.
@@ -19,6 +19,8 @@ struct Cli {
 enum Command {
     /// Write a simulated acquisition sequence as FITS frames.
     Simulate(commands::simulate::Args),
+    /// The operator interface on the simulator (the default).
+    Run(commands::run::Args),
     /// The paper's Fig. 1: peak intensity with AO off and on.
     Ao(commands::ao::Args),
     /// Detect blobs on one FITS frame (LoG, as scikit-image's blob_log).
@@ -36,10 +38,8 @@ enum Command {
 fn main() -> std::process::ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
-        None => {
-            let _ = Cli::command().print_help();
-            Ok(())
-        }
+        None => commands::run::run(&commands::run::Args::default()),
+        Some(Command::Run(a)) => commands::run::run(&a),
         Some(Command::Simulate(a)) => commands::simulate::run(&a),
         Some(Command::Ao(a)) => commands::ao::run(&a),
         Some(Command::Detect(a)) => commands::detect::run(&a),

@@ -7,4 +7,5 @@ pub mod contamination;
 pub mod detect;
 pub mod headless;
 pub mod report;
+pub mod run;
 pub mod simulate;

@@ -1,0 +1,144 @@
+//! The terminal shell around the interface: raw mode, the alternate
+//! screen and mouse capture on entry, and the terminal restored on every
+//! way out (normal return, error, and panic through a panic hook). The
+//! event loop reads keys, clicks and resizes, takes the driver's updates
+//! (all of them, for the charts) and draws only when something changed,
+//! new camera frames at most [`MAX_FPS`] times a second, each draw inside
+//! a synchronized update.
+
+use crate::tui::app::{App, Request};
+use crate::tui::bandwidth::draw_synchronized;
+use crate::tui::driver::{Control, Driver};
+use crate::tui::layout;
+use crossterm::event::{
+    self, DisableMouseCapture, EnableMouseCapture, Event, KeyEventKind, MouseButton, MouseEventKind,
+};
+use crossterm::execute;
+use crossterm::terminal::{
+    EnterAlternateScreen, LeaveAlternateScreen, disable_raw_mode, enable_raw_mode,
+};
+use ratatui::Terminal;
+use ratatui::backend::CrosstermBackend;
+use std::io::{self, Stdout};
+use std::sync::mpsc::TryRecvError;
+use std::time::{Duration, Instant};
+
+/// The most image redraws per second.
+pub const MAX_FPS: f64 = 30.0;
+
+/// Put the terminal back as it was (safe to call more than once).
+pub fn restore() {
+    let _ = disable_raw_mode();
+    let _ = execute!(
+        io::stdout(),
+        DisableMouseCapture,
+        LeaveAlternateScreen,
+        crossterm::cursor::Show
+    );
+}
+
+/// Restores the terminal when dropped: every return path, errors
+/// included. Panics are covered by the hook [`Session::start`] installs.
+pub struct Session {
+    pub terminal: Terminal<CrosstermBackend<Stdout>>,
+}
+
+impl Session {
+    /// Enter raw mode, the alternate screen and mouse capture.
+    pub fn start() -> io::Result<Session> {
+        let previous = std::panic::take_hook();
+        std::panic::set_hook(Box::new(move |info| {
+            restore();
+            previous(info);
+        }));
+        enable_raw_mode()?;
+        let mut out = io::stdout();
+        if let Err(e) = execute!(out, EnterAlternateScreen, EnableMouseCapture) {
+            restore();
+            return Err(e);
+        }
+        let terminal = match Terminal::new(CrosstermBackend::new(out)) {
+            Ok(t) => t,
+            Err(e) => {
+                restore();
+                return Err(e);
+            }
+        };
+        let mut s = Session { terminal };
+        let _ = s.terminal.hide_cursor();
+        let _ = s.terminal.clear();
+        Ok(s)
+    }
+}
+
+impl Drop for Session {
+    fn drop(&mut self) {
+        restore();
+    }
+}
+
+/// Run the interface until the operator quits.
+pub fn run(mut app: App, mut driver: Driver) -> io::Result<()> {
+    let mut session = Session::start()?;
+    let min_image_gap = Duration::from_secs_f64(1.0 / MAX_FPS);
+    let mut last_draw = Instant::now() - min_image_gap;
+    let result = (|| -> io::Result<()> {
+        loop {
+            // Input first.
+            let wait = if app.dirty {
+                min_image_gap.saturating_sub(last_draw.elapsed())
+            } else {
+                Duration::from_millis(10)
+            };
+            if event::poll(wait)? {
+                loop {
+                    let reqs = match event::read()? {
+                        Event::Key(k) if k.kind != KeyEventKind::Release => app.handle_key(&k),
+                        Event::Mouse(m) if m.kind == MouseEventKind::Down(MouseButton::Left) => {
+                            app.click(m.column, m.row)
+                        }
+                        Event::Resize(..) => {
+                            app.dirty = true;
+                            app.image_dirty = true;
+                            Vec::new()
+                        }
+                        _ => Vec::new(),
+                    };
+                    for r in reqs {
+                        let c = match r {
+                            Request::Quit => {
+                                driver.stop();
+                                return Ok(());
+                            }
+                            Request::Command(c) => Control::Command(c),
+                            Request::Pause(p) => Control::Pause(p),
+                        };
+                        if driver.control.send(c).is_err() {
+                            return Err(io::Error::other("the frame source stopped"));
+                        }
+                    }
+                    if !event::poll(Duration::ZERO)? {
+                        break;
+                    }
+                }
+            }
+            // Every update, for the charts; the image shows the newest.
+            loop {
+                match driver.updates.try_recv() {
+                    Ok(u) => app.on_update(u),
+                    Err(TryRecvError::Empty) => break,
+                    Err(TryRecvError::Disconnected) => {
+                        return Err(io::Error::other("the frame source stopped"));
+                    }
+                }
+            }
+            let due = !app.image_dirty || last_draw.elapsed() >= min_image_gap;
+            if app.dirty && due {
+                draw_synchronized(&mut session.terminal, |f| layout::draw(&mut app, f))?;
+                last_draw = Instant::now();
+            }
+        }
+    })();
+    drop(session);
+    result
+}
