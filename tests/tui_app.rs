@@ -1,0 +1,449 @@
+//! The operator interface driven frame by frame without a terminal: the
+//! paper's Fig. 3 walkthrough (a–f) as text and colour snapshots, the key
+//! table against the help overlay, mouse selection, the too-small screen
+//! and the theme files.
+
+use crossterm::event::{KeyCode, KeyEvent, KeyModifiers};
+use ratatui::Terminal;
+use ratatui::backend::TestBackend;
+use ratatui::buffer::Buffer;
+use smfcouple::core::acquire::{AcquireConfig, Phase};
+use smfcouple::core::closed_loop::ClosedLoop;
+use smfcouple::core::sim::scene::Scene;
+use smfcouple::tui::app::{App, Request};
+use smfcouple::tui::driver::{Stats, interactive_loop, messages, step_update};
+use smfcouple::tui::image_view::RenderMode;
+use smfcouple::tui::keys::{self, Action, KEYS, Key};
+use smfcouple::tui::layout;
+use smfcouple::tui::style_map::{buffer_style_map, buffer_text};
+use smfcouple::tui::theme::Theme;
+
+const W: u16 = 120;
+const H: u16 = 40;
+
+/// The default scene, seed 1, with the operator at the keyboard.
+struct Rig {
+    cl: ClosedLoop,
+    app: App,
+    term: Terminal<TestBackend>,
+}
+
+impl Rig {
+    fn new(mode: RenderMode) -> Rig {
+        let cl = interactive_loop(Scene::default(), 1, AcquireConfig::default()).unwrap();
+        let app = App::new(Theme::default(), true, mode);
+        Rig {
+            cl,
+            app,
+            term: Terminal::new(TestBackend::new(W, H)).unwrap(),
+        }
+    }
+
+    fn step(&mut self, n: usize) {
+        for _ in 0..n {
+            let k = self.cl.sim.frame_index() + 1;
+            let stats = Stats {
+                produced: k,
+                processed: k,
+                display_dropped: 0,
+                fps: 20.0,
+            };
+            let u = step_update(&mut self.cl, Vec::new(), stats);
+            self.app.on_update(u);
+        }
+    }
+
+    /// Step until `done` holds for the app's phase, at most `max` frames.
+    fn step_until(&mut self, max: usize, done: impl Fn(&Phase) -> bool) -> usize {
+        for k in 0..max {
+            if done(&self.app.phase()) {
+                return k;
+            }
+            self.step(1);
+        }
+        panic!("phase {:?} after {max} frames", self.app.phase());
+    }
+
+    /// A key press; commands go straight to the sequence.
+    fn press(&mut self, ev: KeyEvent) -> Vec<Request> {
+        let reqs = self.app.handle_key(&ev);
+        self.forward(&reqs);
+        reqs
+    }
+
+    fn forward(&mut self, reqs: &[Request]) {
+        for r in reqs {
+            if let Request::Command(c) = r {
+                for (l, m) in messages(&self.cl.command(c.clone())) {
+                    self.app.push_message(l, m);
+                }
+            }
+        }
+    }
+
+    fn draw(&mut self) -> Buffer {
+        self.term.draw(|f| layout::draw(&mut self.app, f)).unwrap();
+        self.term.backend().buffer().clone()
+    }
+}
+
+fn key(c: char) -> KeyEvent {
+    let m = if c.is_ascii_uppercase() {
+        KeyModifiers::SHIFT
+    } else {
+        KeyModifiers::NONE
+    };
+    KeyEvent::new(KeyCode::Char(c), m)
+}
+
+fn enter() -> KeyEvent {
+    KeyEvent::new(KeyCode::Enter, KeyModifiers::NONE)
+}
+
+/// A style map in which image cells (grey half-blocks) are written as
+/// their mean grey level 0-9 and every other style (overlays, text,
+/// borders) gets a letter and a legend line: the overlay and panel colours
+/// are checked exactly and the image coarsely, within the 62 letters.
+fn style_map_image(buf: &Buffer) -> String {
+    use ratatui::style::{Color, Modifier};
+    let grey = |c: Color| match c {
+        Color::Rgb(r, g, b) if r == g && g == b => Some(r as u32),
+        _ => None,
+    };
+    let letters: Vec<char> = "abcdefghijklmnopqrstuvwxyzABCDEFGHIJKLMNOPQRSTUVWXYZ"
+        .chars()
+        .collect();
+    let mut styles: Vec<String> = Vec::new();
+    let mut out = String::new();
+    let a = buf.area;
+    for y in a.y..a.y + a.height {
+        for x in a.x..a.x + a.width {
+            let c = &buf[(x, y)];
+            if let (Some(f), Some(b)) = (grey(c.fg), grey(c.bg))
+                && c.modifier == Modifier::empty()
+                && (c.symbol() == "▀" || c.symbol() == " ")
+            {
+                out.push(char::from_digit((f + b) * 10 / 512, 10).unwrap());
+                continue;
+            }
+            // Half overlay, half image: the image half is shown as "img".
+            let name = |col: Color| match grey(col) {
+                Some(_) if c.symbol() == "▀" => "img".to_string(),
+                _ => format!("{col:?}"),
+            };
+            let key = format!("fg={} bg={} mod={:?}", name(c.fg), name(c.bg), c.modifier);
+            let i = styles.iter().position(|k| *k == key).unwrap_or_else(|| {
+                styles.push(key);
+                styles.len() - 1
+            });
+            out.push(letters.get(i).copied().unwrap_or('?'));
+        }
+        out.push('\n');
+    }
+    out.push_str("legend:\n");
+    for (i, k) in styles.iter().enumerate() {
+        out.push_str(&format!(
+            "  {} {k}\n",
+            letters.get(i).copied().unwrap_or('?')
+        ));
+    }
+    out
+}
+
+fn snap(name: &str, buf: &Buffer) {
+    insta::assert_snapshot!(format!("{name}_text"), buffer_text(buf));
+    insta::assert_snapshot!(format!("{name}_styles"), style_map_image(buf));
+}
+
+fn phase_name(r: &Rig) -> &'static str {
+    r.app.phase().name()
+}
+
+/// The paper's Fig. 3 walkthrough on the default scene, seed 1, zoomed
+/// ×4 from the fit onto the middle of the frame. The operator only raises
+/// the threshold, presses Enter on the default highlight (the brightest
+/// candidate: the star) and Enter again; the rest is automatic.
+#[test]
+fn walkthrough_screens_a_to_f() {
+    let mut r = Rig::new(RenderMode::HalfBlock);
+    r.step(5);
+    r.draw();
+    r.press(key('+'));
+    r.press(key('+'));
+
+    // a: candidates in red, references off.
+    let s = r.app.snapshot.clone().unwrap();
+    let n0 = s.candidates.len();
+    assert_eq!(s.phase, Phase::Detecting);
+    assert!(!s.refs_on);
+    assert!(n0 >= 5, "{n0} candidates");
+    // The brightest candidate (the default highlight) is the star.
+    let star = r.cl.sim.star_positions()[0];
+    assert!(s.candidates[0].centroid.dist(star) < 2.0);
+    assert_eq!(r.app.highlight, 0);
+    let buf = r.draw();
+    snap("walkthrough_a", &buf);
+
+    // b: the minimum intensity raised three times: fewer candidates.
+    let t0 = s.params.threshold;
+    for _ in 0..3 {
+        r.press(key('T'));
+    }
+    r.step(1);
+    let s = r.app.snapshot.clone().unwrap();
+    assert!((s.params.threshold - t0 * 1.25f64.powi(3)).abs() < 1e-9);
+    let n1 = s.candidates.len();
+    assert!(n1 < n0 && n1 >= 1, "candidates {n0} -> {n1}");
+    assert!(s.candidates[0].centroid.dist(star) < 2.0);
+    let buf = r.draw();
+    assert!(buffer_text(&buf).contains(&format!("{:.1} ADU", t0 * 1.25f64.powi(3))));
+    snap("walkthrough_b", &buf);
+
+    // c: Enter selects the highlighted star; its filtered centroid (cyan +).
+    let reqs = r.press(enter());
+    assert_eq!(
+        reqs,
+        vec![Request::Command(smfcouple::core::acquire::Command::Select(
+            0
+        ))]
+    );
+    r.step(3);
+    let s = r.app.snapshot.clone().unwrap();
+    assert_eq!(s.phase, Phase::TargetSelected);
+    let t = s.target.clone().unwrap();
+    assert!(
+        t.filtered.dist(star) < 1.5,
+        "centroid {:?} star {star:?}",
+        t.filtered
+    );
+    let buf = r.draw();
+    snap("walkthrough_c", &buf);
+
+    // d: Enter again confirms: the references go on.
+    let reqs = r.press(enter());
+    assert_eq!(
+        reqs,
+        vec![Request::Command(smfcouple::core::acquire::Command::Confirm)]
+    );
+    let k = r.step_until(20, |p| *p == Phase::ReferencesOn);
+    r.step(1);
+    assert!(r.app.snapshot.as_ref().unwrap().refs_on);
+    println!("references on after {k} frames");
+    let buf = r.draw();
+    snap("walkthrough_d", &buf);
+
+    // e: references identified: lime circles and the fiber X.
+    let k = r.step_until(40, |p| matches!(p, Phase::Identified | Phase::Aligning));
+    println!("identified after {k} more frames");
+    let s = r.app.snapshot.clone().unwrap();
+    let fiber = s.fiber.unwrap();
+    let truth = r.cl.sim.stage().position();
+    assert!(fiber.dist(truth) < 2.0, "fiber {fiber:?} true {truth:?}");
+    let sep0 = s.separation.unwrap();
+    assert!((30.0..40.0).contains(&sep0), "separation {sep0}");
+    let buf = r.draw();
+    snap("walkthrough_e", &buf);
+
+    // f: aligned and holding.
+    let k = r.step_until(400, |p| *p == Phase::Holding);
+    println!("holding after {k} more frames");
+    r.step(10);
+    assert_eq!(phase_name(&r), "holding");
+    let s = r.app.snapshot.clone().unwrap();
+    assert!(s.separation.unwrap() < 1.0, "separation {:?}", s.separation);
+    let buf = r.draw();
+    snap("walkthrough_f", &buf);
+}
+
+/// Every key of the table is in the help overlay, and every help line,
+/// read back from the screen, dispatches to the action of its row.
+#[test]
+fn help_overlay_lists_every_key_and_every_line_dispatches() {
+    let mut r = Rig::new(RenderMode::HalfBlock);
+    r.step(1);
+    r.press(key('?'));
+    assert!(r.app.show_help);
+    let text = buffer_text(&r.draw());
+    for b in KEYS {
+        let label = keys::keys_label(b);
+        assert!(
+            text.lines()
+                .any(|l| l.contains(&label) && l.contains(b.help)),
+            "{label} ({}) not in the help",
+            b.help
+        );
+    }
+    // Parse the overlay: each line inside the box is "keys  help".
+    let top = text
+        .lines()
+        .find(|l| l.contains("keys (? to close)"))
+        .unwrap();
+    let left = top.chars().position(|c| c == '┌').unwrap();
+    let mut seen = 0;
+    for line in text.lines() {
+        let Some(row) = KEYS.iter().find(|b| line.contains(b.help)) else {
+            continue;
+        };
+        let inner: String = line.chars().skip(left + 1).collect();
+        let first = inner.split_whitespace().next().unwrap();
+        for label in first.split('/') {
+            let k: Key = keys::parse_label(label).unwrap_or_else(|| panic!("label {label}"));
+            assert_eq!(
+                keys::action_for(&k.event()),
+                Some(row.action),
+                "{label} in '{line}'"
+            );
+        }
+        seen += 1;
+    }
+    assert_eq!(seen, KEYS.len());
+    // ? again closes it.
+    r.press(key('?'));
+    assert!(!r.app.show_help);
+}
+
+#[test]
+fn key_table_has_no_key_twice_and_real_events_dispatch() {
+    let mut all: Vec<Key> = Vec::new();
+    for b in KEYS {
+        for k in b.keys {
+            assert!(!all.contains(k), "{} bound twice", k.label());
+            all.push(*k);
+        }
+    }
+    // What terminals send: Ctrl-C, Esc, a shifted letter, BackTab.
+    let ev = |c, m| KeyEvent::new(c, m);
+    assert_eq!(
+        keys::action_for(&ev(KeyCode::Char('c'), KeyModifiers::CONTROL)),
+        Some(Action::Quit)
+    );
+    assert_eq!(
+        keys::action_for(&ev(KeyCode::Char('c'), KeyModifiers::NONE)),
+        Some(Action::Colormap)
+    );
+    assert_eq!(
+        keys::action_for(&ev(KeyCode::Esc, KeyModifiers::NONE)),
+        Some(Action::Quit)
+    );
+    assert_eq!(
+        keys::action_for(&ev(KeyCode::Char('T'), KeyModifiers::SHIFT)),
+        Some(Action::RaiseThreshold)
+    );
+    assert_eq!(
+        keys::action_for(&ev(KeyCode::BackTab, KeyModifiers::SHIFT)),
+        Some(Action::PrevCandidate)
+    );
+    // The footer shows the phase's keys: selection while choosing, the
+    // alignment toggle once the loop runs.
+    let f = keys::footer_hints(&Phase::Detecting);
+    assert!(f.iter().any(|(_, h)| *h == "select/confirm"));
+    assert!(!f.iter().any(|(_, h)| *h == "align"));
+    let f = keys::footer_hints(&Phase::Aligning);
+    assert!(f.iter().any(|(_, h)| *h == "align"));
+    assert!(!f.iter().any(|(_, h)| *h == "select/confirm"));
+}
+
+#[test]
+fn highlight_moves_over_candidates_and_keys_outside_their_phase_are_refused() {
+    let mut r = Rig::new(RenderMode::HalfBlock);
+    r.step(2);
+    let n = r.app.snapshot.as_ref().unwrap().candidates.len();
+    assert!(n >= 3);
+    r.press(key('j'));
+    assert_eq!(r.app.highlight, 1);
+    r.press(KeyEvent::new(KeyCode::Tab, KeyModifiers::NONE));
+    assert_eq!(r.app.highlight, 2);
+    r.press(key('k'));
+    r.press(KeyEvent::new(KeyCode::Up, KeyModifiers::NONE));
+    assert_eq!(r.app.highlight, 0);
+    r.press(KeyEvent::new(KeyCode::Up, KeyModifiers::NONE));
+    assert_eq!(r.app.highlight, n - 1, "wraps round");
+    // 'a' (alignment) means nothing before identification.
+    let reqs = r.press(key('a'));
+    assert!(reqs.is_empty());
+    assert!(r.app.messages.back().unwrap().1.contains("not available"));
+    // The view keys act at once and always.
+    r.draw();
+    r.press(key('b'));
+    assert_eq!(r.app.mode, RenderMode::BRAILLE);
+    assert_eq!(r.app.stretch.stretch.name(), "log");
+    r.press(key('s'));
+    assert_eq!(r.app.stretch.stretch.name(), "asinh");
+    r.press(key('z'));
+    assert!(matches!(
+        r.app.stretch.limits,
+        smfcouple::tui::stretch::Limits::ZScale(_)
+    ));
+    r.press(key('c'));
+    assert_eq!(r.app.colormap.name(), "viridis");
+    let z = r.app.current_view().zoom;
+    r.press(key('+'));
+    assert!((r.app.current_view().zoom - 2.0 * z).abs() < 1e-12);
+    r.press(key('0'));
+    assert!(r.app.view.is_none());
+    assert_eq!(r.press(key('q')), vec![Request::Quit]);
+}
+
+/// A click on a blob selects it; a click on empty sky does nothing.
+#[test]
+fn mouse_click_selects_the_blob_under_it() {
+    let mut r = Rig::new(RenderMode::HalfBlock);
+    r.step(3);
+    r.draw();
+    r.press(key('+'));
+    r.press(key('+'));
+    r.draw();
+    let s = r.app.snapshot.clone().unwrap();
+    let map = r.app.image_map.unwrap();
+    let k = 2;
+    let (col, row) = map.image_to_cell(s.candidates[k].centroid).unwrap();
+    let reqs = r.app.click(col, row);
+    assert_eq!(
+        reqs,
+        vec![Request::Command(smfcouple::core::acquire::Command::Select(
+            k
+        ))]
+    );
+    assert_eq!(r.app.highlight, k);
+    r.forward(&reqs);
+    r.step(1);
+    assert_eq!(r.app.phase(), Phase::TargetSelected);
+    // Far from every candidate, and outside the image.
+    let empty = map
+        .image_to_cell(smfcouple::core::frame::Point::new(100.0, 100.0))
+        .unwrap();
+    assert!(r.app.click(empty.0, empty.1).is_empty());
+    assert!(r.app.click(W - 2, 3).is_empty());
+}
+
+#[test]
+fn too_small_terminal_says_so() {
+    let mut r = Rig::new(RenderMode::HalfBlock);
+    r.step(1);
+    let mut term = Terminal::new(TestBackend::new(60, 12)).unwrap();
+    term.draw(|f| layout::draw(&mut r.app, f)).unwrap();
+    let text = buffer_text(term.backend().buffer());
+    assert!(text.contains("Terminal too small"), "{text}");
+    assert!(text.contains("60×12 cells; smfcouple needs at least 80×24."));
+    insta::assert_snapshot!("too_small_text", text);
+    // Once large enough, the full screen is back.
+    let text = buffer_text(&r.draw());
+    assert!(text.contains("sequence") && !text.contains("too small"));
+}
+
+#[test]
+fn braille_walkthrough_end_screen() {
+    let mut r = Rig::new(RenderMode::BRAILLE);
+    r.step(3);
+    r.press(enter());
+    r.step(2);
+    r.press(enter());
+    r.step_until(400, |p| *p == Phase::Holding);
+    r.draw();
+    r.press(key('+'));
+    r.press(key('+'));
+    let buf = r.draw();
+    // Braille cells carry one colour each: the plain style map fits.
+    insta::assert_snapshot!("braille_holding_text", buffer_text(&buf));
+    insta::assert_snapshot!("braille_holding_styles", buffer_style_map(&buf));
+}

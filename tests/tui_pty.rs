@@ -1,0 +1,247 @@
+//! The operator interface end to end through a real pseudo-terminal: the
+//! built binary runs `run --seed 1` in a pty, keys are typed into it and
+//! its output is parsed by a terminal emulator (vt100). The operator picks
+//! the star (Enter on the default highlight), confirms (Enter again) and
+//! the sequence reaches holding on its own; `q` quits and the terminal is
+//! restored (main screen, mouse reporting off, cursor shown).
+
+use portable_pty::{CommandBuilder, PtySize, native_pty_system};
+use std::io::{Read, Write};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+const ROWS: u16 = 40;
+const COLS: u16 = 120;
+
+fn nz(v: u16) -> std::num::NonZeroU16 {
+    std::num::NonZeroU16::new(v).unwrap()
+}
+
+struct Pty {
+    parser: Arc<Mutex<vt100::Parser>>,
+    raw: Arc<Mutex<Vec<u8>>>,
+    writer: Box<dyn Write + Send>,
+    child: Box<dyn portable_pty::Child + Send + Sync>,
+}
+
+impl Pty {
+    fn spawn(args: &[&str]) -> Pty {
+        let pty = native_pty_system()
+            .openpty(PtySize {
+                rows: ROWS,
+                cols: COLS,
+                pixel_width: 0,
+                pixel_height: 0,
+            })
+            .unwrap();
+        let mut cmd = CommandBuilder::new(env!("CARGO_BIN_EXE_smfcouple"));
+        for a in args {
+            cmd.arg(a);
+        }
+        cmd.env("TERM", "xterm-256color");
+        cmd.env("COLORTERM", "truecolor");
+        cmd.env_remove("NO_COLOR");
+        let child = pty.slave.spawn_command(cmd).unwrap();
+        drop(pty.slave);
+        let mut reader = pty.master.try_clone_reader().unwrap();
+        let writer = pty.master.take_writer().unwrap();
+        let parser = Arc::new(Mutex::new(vt100::Parser::new(nz(ROWS), nz(COLS), 0)));
+        let raw = Arc::new(Mutex::new(Vec::new()));
+        let (p2, r2) = (parser.clone(), raw.clone());
+        std::thread::spawn(move || {
+            let mut buf = [0u8; 65536];
+            loop {
+                match reader.read(&mut buf) {
+                    Ok(0) | Err(_) => break,
+                    Ok(n) => {
+                        p2.lock().unwrap().process(&buf[..n]);
+                        r2.lock().unwrap().extend_from_slice(&buf[..n]);
+                    }
+                }
+            }
+        });
+        // The master must outlive the child's session.
+        std::mem::forget(pty.master);
+        Pty {
+            parser,
+            raw,
+            writer,
+            child,
+        }
+    }
+
+    fn screen(&self) -> String {
+        self.parser.lock().unwrap().screen().contents()
+    }
+
+    /// Wait until the screen satisfies `ok`, or fail with the screen.
+    fn wait_for(&self, what: &str, timeout: Duration, ok: impl Fn(&str) -> bool) {
+        let t0 = Instant::now();
+        while t0.elapsed() < timeout {
+            if ok(&self.screen()) {
+                return;
+            }
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        panic!("no {what} after {timeout:?}; screen:\n{}", self.screen());
+    }
+
+    fn send(&mut self, bytes: &[u8]) {
+        self.writer.write_all(bytes).unwrap();
+        self.writer.flush().unwrap();
+    }
+
+    fn wait_exit(&mut self, timeout: Duration) -> portable_pty::ExitStatus {
+        let t0 = Instant::now();
+        while t0.elapsed() < timeout {
+            if let Some(s) = self.child.try_wait().unwrap() {
+                return s;
+            }
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        let _ = self.child.kill();
+        panic!("the interface did not exit; screen:\n{}", self.screen());
+    }
+}
+
+fn state_is(screen: &str, state: &str) -> bool {
+    screen
+        .lines()
+        .any(|l| l.contains("state") && l.contains(state))
+}
+
+#[test]
+fn pick_the_star_confirm_and_reach_holding() {
+    let mut p = Pty::spawn(&["run", "--seed", "1", "--frame-period", "0.02"]);
+    let long = Duration::from_secs(120);
+    p.wait_for("candidate list", long, |s| {
+        state_is(s, "detecting") && s.contains(">  0 (")
+    });
+    // The default highlight is the brightest candidate: the star.
+    p.send(b"\r");
+    p.wait_for("target selected", long, |s| state_is(s, "target selected"));
+    p.send(b"\r");
+    p.wait_for("references on", long, |s| {
+        s.lines().any(|l| l.contains("refs") && l.contains("on "))
+    });
+    p.wait_for("holding", long, |s| state_is(s, "holding"));
+    let screen = p.screen();
+    assert!(screen.contains("fiber    ("), "{screen}");
+    assert!(screen.contains("MFD"));
+    assert!(p.parser.lock().unwrap().screen().alternate_screen());
+    // Help on and off, then quit.
+    p.send(b"?");
+    p.wait_for("help", long, |s| s.contains("keys (? to close)"));
+    p.send(b"?");
+    p.send(b"q");
+    let status = p.wait_exit(Duration::from_secs(30));
+    assert!(status.success(), "{status:?}");
+    std::thread::sleep(Duration::from_millis(200));
+    let parser = p.parser.lock().unwrap();
+    assert!(
+        !parser.screen().alternate_screen(),
+        "left the alternate screen"
+    );
+    assert!(!parser.screen().hide_cursor(), "cursor shown again");
+    assert_eq!(
+        parser.screen().mouse_protocol_mode(),
+        vt100::MouseProtocolMode::None,
+        "mouse reporting off"
+    );
+    let raw = p.raw.lock().unwrap();
+    // Every draw is a synchronized update (DEC mode 2026).
+    let find = |pat: &[u8]| raw.windows(pat.len()).filter(|w| *w == pat).count();
+    assert!(find(b"\x1b[?2026h") > 10);
+    assert_eq!(find(b"\x1b[?2026h"), find(b"\x1b[?2026l"));
+}
+
+#[test]
+fn terminal_is_restored_after_a_bad_theme_and_on_ctrl_c() {
+    // A bad theme is refused before the terminal is touched.
+    let mut p = Pty::spawn(&["run", "--theme", "no-such-theme"]);
+    let status = p.wait_exit(Duration::from_secs(30));
+    assert!(!status.success());
+    std::thread::sleep(Duration::from_millis(200));
+    assert!(
+        p.screen().contains("unknown theme `no-such-theme`"),
+        "{}",
+        p.screen()
+    );
+    assert!(!p.parser.lock().unwrap().screen().alternate_screen());
+
+    // Ctrl-C in raw mode is a key: it quits cleanly.
+    let mut p = Pty::spawn(&["run", "--seed", "2", "--frame-period", "0.05"]);
+    p.wait_for("first frame", Duration::from_secs(60), |s| {
+        state_is(s, "detecting")
+    });
+    p.send(b"\x03");
+    let status = p.wait_exit(Duration::from_secs(30));
+    assert!(status.success(), "{status:?}");
+    std::thread::sleep(Duration::from_millis(200));
+    assert!(!p.parser.lock().unwrap().screen().alternate_screen());
+}
+
+#[test]
+fn too_small_terminal_shows_the_message() {
+    let pty = native_pty_system()
+        .openpty(PtySize {
+            rows: 15,
+            cols: 50,
+            pixel_width: 0,
+            pixel_height: 0,
+        })
+        .unwrap();
+    let mut cmd = CommandBuilder::new(env!("CARGO_BIN_EXE_smfcouple"));
+    cmd.args(["run", "--frame-period", "0.05"]);
+    cmd.env("TERM", "xterm-256color");
+    let mut child = pty.slave.spawn_command(cmd).unwrap();
+    drop(pty.slave);
+    let mut reader = pty.master.try_clone_reader().unwrap();
+    let mut writer = pty.master.take_writer().unwrap();
+    let parser = Arc::new(Mutex::new(vt100::Parser::new(nz(15), nz(50), 0)));
+    let p2 = parser.clone();
+    std::thread::spawn(move || {
+        let mut buf = [0u8; 8192];
+        while let Ok(n) = reader.read(&mut buf) {
+            if n == 0 {
+                break;
+            }
+            p2.lock().unwrap().process(&buf[..n]);
+        }
+    });
+    let t0 = Instant::now();
+    loop {
+        let s = parser.lock().unwrap().screen().contents();
+        if s.contains("Terminal too small") {
+            assert!(s.contains("50×15 cells"), "{s}");
+            break;
+        }
+        assert!(t0.elapsed() < Duration::from_secs(60), "screen:\n{s}");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    // Growing the window brings the interface back.
+    pty.master
+        .resize(PtySize {
+            rows: ROWS,
+            cols: COLS,
+            pixel_width: 0,
+            pixel_height: 0,
+        })
+        .unwrap();
+    parser.lock().unwrap().set_size(nz(ROWS), nz(COLS));
+    let t0 = Instant::now();
+    loop {
+        let s = parser.lock().unwrap().screen().contents();
+        if s.contains("sequence") && s.contains("state") {
+            break;
+        }
+        assert!(t0.elapsed() < Duration::from_secs(60), "screen:\n{s}");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    writer.write_all(b"q").unwrap();
+    let t0 = Instant::now();
+    while child.try_wait().unwrap().is_none() {
+        assert!(t0.elapsed() < Duration::from_secs(30));
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
