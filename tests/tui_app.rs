@@ -447,3 +447,70 @@ fn braille_walkthrough_end_screen() {
     insta::assert_snapshot!("braille_holding_text", buffer_text(&buf));
     insta::assert_snapshot!("braille_holding_styles", buffer_style_map(&buf));
 }
+
+/// A binary's companion is drawn with its own mark, not as a red circle.
+#[test]
+fn binary_companion_gets_its_own_mark() {
+    use smfcouple::tui::overlay::Role;
+    let scene = Scene::preset("binary").unwrap();
+    let cl = interactive_loop(scene, 1, AcquireConfig::default()).unwrap();
+    let mut r = Rig::new(RenderMode::HalfBlock);
+    r.cl = cl;
+    r.step(3);
+    let marks = r.app.marks();
+    let comp = r.cl.sim.star_positions()[1];
+    let m: Vec<_> = marks.iter().filter(|m| m.role == Role::Companion).collect();
+    assert_eq!(m.len(), 1, "{marks:?}");
+    assert!(m[0].at.dist(comp) < 3.0);
+    assert!(
+        !marks
+            .iter()
+            .any(|k| k.role == Role::Candidate && k.at.dist(comp) < 3.0)
+    );
+}
+
+/// Without true colour every colour on screen is an xterm-256 index; with
+/// the monochrome theme (NO_COLOR) there is no colour at all.
+#[test]
+fn colour_fallbacks_256_and_monochrome() {
+    use ratatui::style::Color;
+    for (theme, truecolor) in [(Theme::default(), false), (Theme::monochrome(), true)] {
+        let mono = theme.monochrome;
+        let mut r = Rig::new(RenderMode::HalfBlock);
+        r.app = App::new(theme, truecolor, RenderMode::HalfBlock);
+        r.step(3);
+        r.press(enter());
+        r.step(2);
+        let buf = r.draw();
+        for c in buf.content() {
+            for col in [c.fg, c.bg] {
+                if mono {
+                    assert!(matches!(col, Color::Reset), "{col:?}");
+                } else {
+                    assert!(matches!(col, Color::Indexed(_) | Color::Reset), "{col:?}");
+                }
+            }
+        }
+        if mono {
+            // Shades stand for the image, glyphs for the overlays.
+            let text = buffer_text(&buf);
+            assert!(text.contains('░') || text.contains('▒'));
+        }
+    }
+}
+
+#[test]
+fn theme_key_cycles_the_themes() {
+    let mut r = Rig::new(RenderMode::HalfBlock);
+    r.app.themes = ["default", "high-contrast", "colorblind"]
+        .iter()
+        .map(|n| Theme::builtin(n).unwrap().unwrap())
+        .collect();
+    r.step(1);
+    r.press(key('y'));
+    assert_eq!(r.app.theme.name, "high-contrast");
+    r.press(key('y'));
+    r.press(key('y'));
+    assert_eq!(r.app.theme.name, "default");
+    assert!(r.app.messages.back().unwrap().1.contains("theme: default"));
+}

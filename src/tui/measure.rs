@@ -9,6 +9,7 @@ use crate::tui::bandwidth::{CountingWriter, draw_synchronized};
 use crate::tui::driver::{Stats, Update, interactive_loop, step_update};
 use crate::tui::image_view::RenderMode;
 use crate::tui::layout;
+use crate::tui::stretch::StretchParams;
 use crate::tui::theme::Theme;
 use ratatui::backend::{CrosstermBackend, TestBackend};
 use ratatui::layout::Rect;
@@ -69,8 +70,19 @@ pub fn render_ms(size: (u16, u16), mode: RenderMode, reps: usize) -> f64 {
 /// (the whole interface, synchronized-update brackets included): the
 /// median over `frames` consecutive frames of an alignment.
 pub fn bytes_per_frame(size: (u16, u16), mode: RenderMode, frames: usize) -> u64 {
+    bytes_per_frame_with(size, mode, App::default_stretch(), frames)
+}
+
+/// [`bytes_per_frame`] with another display stretch (e.g. zscale).
+pub fn bytes_per_frame_with(
+    size: (u16, u16),
+    mode: RenderMode,
+    stretch: StretchParams,
+    frames: usize,
+) -> u64 {
     let updates = sample_updates(40 + frames + 1);
     let mut app = App::new(Theme::default(), true, mode);
+    app.stretch = stretch;
     let counter = CountingWriter::default();
     let Ok(mut term) = Terminal::with_options(
         CrosstermBackend::new(counter.clone()),
