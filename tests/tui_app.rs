@@ -414,6 +414,16 @@ fn mouse_click_selects_the_blob_under_it() {
         .unwrap();
     assert!(r.app.click(empty.0, empty.1).is_empty());
     assert!(r.app.click(W - 2, 3).is_empty());
+    // The wheel zooms about the pointer: the point under it stays put.
+    let z = r.app.current_view().zoom;
+    let (col, row) = map.image_to_cell(s.candidates[0].centroid).unwrap();
+    let before = map.cell_to_image(col, row).unwrap();
+    r.app.scroll(col, row, true);
+    r.draw();
+    let map2 = r.app.image_map.unwrap();
+    assert!((map2.view.zoom - 2.0 * z).abs() < 1e-9);
+    let after = map2.cell_to_image(col, row).unwrap();
+    assert!(after.dist(before) < 1.0, "{before:?} -> {after:?}");
 }
 
 #[test]

@@ -169,8 +169,9 @@ fn terminal_is_restored_after_a_bad_theme_and_on_ctrl_c() {
     );
     assert!(!p.parser.lock().unwrap().screen().alternate_screen());
 
-    // Ctrl-C in raw mode is a key: it quits cleanly.
-    let mut p = Pty::spawn(&["run", "--seed", "2", "--frame-period", "0.05"]);
+    // The bare command opens the interface; Ctrl-C in raw mode is a key:
+    // it quits cleanly.
+    let mut p = Pty::spawn(&[]);
     p.wait_for("first frame", Duration::from_secs(60), |s| {
         state_is(s, "detecting")
     });

@@ -406,6 +406,20 @@ impl App {
         }
     }
 
+    /// The mouse wheel at terminal cell (`col`, `row`): zoom in (`up`) or
+    /// out by ×2 keeping the image point under the pointer in place.
+    pub fn scroll(&mut self, col: u16, row: u16, up: bool) {
+        let Some(map) = self.image_map else { return };
+        let Some(p) = map.cell_to_image(col, row) else {
+            return;
+        };
+        let mut v = self.current_view();
+        v.zoom_about(if up { 2.0 } else { 0.5 }, p);
+        self.view = Some(v);
+        self.view_changed();
+        self.dirty = true;
+    }
+
     /// The viewport in use (the fit when none was set), for `area`.
     pub fn current_view(&self) -> Viewport {
         if let Some(v) = self.view {

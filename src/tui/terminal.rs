@@ -97,6 +97,14 @@ pub fn run(mut app: App, mut driver: Driver) -> io::Result<()> {
                         Event::Mouse(m) if m.kind == MouseEventKind::Down(MouseButton::Left) => {
                             app.click(m.column, m.row)
                         }
+                        Event::Mouse(m) if m.kind == MouseEventKind::ScrollUp => {
+                            app.scroll(m.column, m.row, true);
+                            Vec::new()
+                        }
+                        Event::Mouse(m) if m.kind == MouseEventKind::ScrollDown => {
+                            app.scroll(m.column, m.row, false);
+                            Vec::new()
+                        }
                         Event::Resize(..) => {
                             app.dirty = true;
                             app.image_dirty = true;
