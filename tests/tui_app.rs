@@ -263,7 +263,9 @@ fn help_overlay_lists_every_key_and_every_line_dispatches() {
     r.step(1);
     r.press(key('?'));
     assert!(r.app.show_help);
-    let text = buffer_text(&r.draw());
+    let buf = r.draw();
+    let text = buffer_text(&buf);
+    insta::assert_snapshot!("help_overlay_text", text.clone());
     for b in KEYS {
         let label = keys::keys_label(b);
         assert!(
