@@ -20,11 +20,16 @@ use crossterm::terminal::{
 use ratatui::Terminal;
 use ratatui::backend::CrosstermBackend;
 use std::io::{self, Stdout};
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc::TryRecvError;
 use std::time::{Duration, Instant};
 
 /// The most image redraws per second.
 pub const MAX_FPS: f64 = 30.0;
+
+/// Set by the panic hook: a thread panicked and the terminal was restored,
+/// so the event loop must not draw again.
+static PANICKED: AtomicBool = AtomicBool::new(false);
 
 /// Put the terminal back as it was (safe to call more than once).
 pub fn restore() {
@@ -47,7 +52,11 @@ impl Session {
     /// Enter raw mode, the alternate screen and mouse capture.
     pub fn start() -> io::Result<Session> {
         let previous = std::panic::take_hook();
+        // Any thread's panic (the interface's or the frame source's)
+        // restores the terminal first, so the message lands on the normal
+        // screen.
         std::panic::set_hook(Box::new(move |info| {
+            PANICKED.store(true, Ordering::SeqCst);
             restore();
             previous(info);
         }));
@@ -84,6 +93,9 @@ pub fn run(mut app: App, mut driver: Driver) -> io::Result<()> {
     let mut last_draw = Instant::now() - min_image_gap;
     let result = (|| -> io::Result<()> {
         loop {
+            if PANICKED.load(Ordering::SeqCst) {
+                return Err(io::Error::other("stopped after a panic"));
+            }
             // Input first.
             let wait = if app.dirty {
                 min_image_gap.saturating_sub(last_draw.elapsed())
@@ -141,7 +153,7 @@ pub fn run(mut app: App, mut driver: Driver) -> io::Result<()> {
                 }
             }
             let due = !app.image_dirty || last_draw.elapsed() >= min_image_gap;
-            if app.dirty && due {
+            if app.dirty && due && !PANICKED.load(Ordering::SeqCst) {
                 draw_synchronized(&mut session.terminal, |f| layout::draw(&mut app, f))?;
                 last_draw = Instant::now();
             }
