@@ -78,7 +78,8 @@ pub fn run(a: &Args) -> anyhow::Result<()> {
     let mut app = App::new(theme, truecolor, mode);
     app.themes = themes;
     app.mfd = mfd;
-    let driver = Driver::spawn(cl, Duration::from_secs_f64(period));
-    crate::tui::terminal::run(app, driver)?;
-    Ok(())
+    let mut driver = Driver::spawn(cl, Duration::from_secs_f64(period));
+    let result = crate::tui::terminal::run(app, &driver.link);
+    driver.stop();
+    Ok(result?)
 }

@@ -97,10 +97,18 @@ pub fn step_update(cl: &mut ClosedLoop, mut pending: Vec<(Level, String)>, stats
     }
 }
 
-/// The interface's ends of the channels, and the thread.
-pub struct Driver {
+/// The interface's ends of the two channels: all the interface needs of a
+/// frame source. Whoever feeds it sends [`Update`]s (bounded; drop for the
+/// display, never for the sequence) and obeys [`Control`]s, ending on
+/// [`Control::Quit`] or when the interface's ends are dropped.
+pub struct Link {
     pub updates: Receiver<Update>,
     pub control: Sender<Control>,
+}
+
+/// The simulator thread behind a [`Link`].
+pub struct Driver {
+    pub link: Link,
     thread: Option<JoinHandle<()>>,
 }
 
@@ -114,15 +122,17 @@ impl Driver {
         let (ctx, crx) = mpsc::channel();
         let thread = std::thread::spawn(move || run(cl, period, utx, crx));
         Driver {
-            updates: urx,
-            control: ctx,
+            link: Link {
+                updates: urx,
+                control: ctx,
+            },
             thread: Some(thread),
         }
     }
 
     /// Ask the thread to stop and wait for it.
     pub fn stop(&mut self) {
-        let _ = self.control.send(Control::Quit);
+        let _ = self.link.control.send(Control::Quit);
         if let Some(t) = self.thread.take() {
             let _ = t.join();
         }

@@ -8,7 +8,7 @@
 
 use crate::tui::app::{App, Request};
 use crate::tui::bandwidth::draw_synchronized;
-use crate::tui::driver::{Control, Driver};
+use crate::tui::driver::{Control, Link};
 use crate::tui::layout;
 use crossterm::event::{
     self, DisableMouseCapture, EnableMouseCapture, Event, KeyEventKind, MouseButton, MouseEventKind,
@@ -86,8 +86,9 @@ impl Drop for Session {
     }
 }
 
-/// Run the interface until the operator quits.
-pub fn run(mut app: App, mut driver: Driver) -> io::Result<()> {
+/// Run the interface on `link` until the operator quits (then
+/// [`Control::Quit`] is sent; the caller joins the source).
+pub fn run(mut app: App, link: &Link) -> io::Result<()> {
     let mut session = Session::start()?;
     let min_image_gap = Duration::from_secs_f64(1.0 / MAX_FPS);
     let mut last_draw = Instant::now() - min_image_gap;
@@ -127,13 +128,13 @@ pub fn run(mut app: App, mut driver: Driver) -> io::Result<()> {
                     for r in reqs {
                         let c = match r {
                             Request::Quit => {
-                                driver.stop();
+                                let _ = link.control.send(Control::Quit);
                                 return Ok(());
                             }
                             Request::Command(c) => Control::Command(c),
                             Request::Pause(p) => Control::Pause(p),
                         };
-                        if driver.control.send(c).is_err() {
+                        if link.control.send(c).is_err() {
                             return Err(io::Error::other("the frame source stopped"));
                         }
                     }
@@ -144,7 +145,7 @@ pub fn run(mut app: App, mut driver: Driver) -> io::Result<()> {
             }
             // Every update, for the charts; the image shows the newest.
             loop {
-                match driver.updates.try_recv() {
+                match link.updates.try_recv() {
                     Ok(u) => app.on_update(u),
                     Err(TryRecvError::Empty) => break,
                     Err(TryRecvError::Disconnected) => {
