@@ -148,6 +148,31 @@ pub fn measure(only: Option<&str>, scale: f64) -> anyhow::Result<BTreeMap<String
         });
         out.insert("contamination_s".into(), ms / 1e3);
     }
+    if want("render_ms") {
+        out.insert(
+            "render_ms".into(),
+            crate::tui::measure::render_ms(
+                (200, 60),
+                crate::tui::image_view::RenderMode::HalfBlock,
+                reps(50, scale),
+            ),
+        );
+    }
+    for (key, mode) in [
+        (
+            "bytes_per_frame_halfblock",
+            crate::tui::image_view::RenderMode::HalfBlock,
+        ),
+        (
+            "bytes_per_frame_braille",
+            crate::tui::image_view::RenderMode::BRAILLE,
+        ),
+    ] {
+        if want(key) {
+            let b = crate::tui::measure::bytes_per_frame((160, 48), mode, reps(30, scale));
+            out.insert(key.into(), b as f64);
+        }
+    }
     Ok(out)
 }
 

@@ -148,15 +148,12 @@ pub fn render(app: &App, area: Rect, buf: &mut Buffer) {
             Style::default().fg(s.plot_r),
         ));
         if crate::tui::keys::When::Loop.applies(&phase) {
-            let how = match sn.tracked_by_measurement {
-                Some(true) => "measured",
-                Some(false) => "predicted",
-                None => "",
+            let title = match sn.tracked_by_measurement {
+                Some(true) => "references (measured)",
+                Some(false) => "references (predicted)",
+                None => "references",
             };
-            lines.push(Line::from(Span::styled(
-                format!("references ({how})"),
-                label,
-            )));
+            lines.push(Line::from(Span::styled(title, label)));
             for (k, p) in sn.references.iter().flatten().enumerate() {
                 lines.push(Line::from(Span::styled(
                     format!("  {}  ({:>5.1},{:>5.1})", k + 1, p.x, p.y),
