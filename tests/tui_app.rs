@@ -30,7 +30,11 @@ struct Rig {
 
 impl Rig {
     fn new(mode: RenderMode) -> Rig {
-        let cl = interactive_loop(Scene::default(), 1, AcquireConfig::default()).unwrap();
+        // The paper's walkthrough starts from blob_log's usual 30 ADU, a
+        // crowded candidate list the operator then thins (Fig. 3a–b).
+        let mut cfg = AcquireConfig::default();
+        cfg.detect.threshold = 30.0;
+        let cl = interactive_loop(Scene::default(), 1, cfg).unwrap();
         let app = App::new(Theme::default(), true, mode);
         Rig {
             cl,

@@ -119,7 +119,13 @@ pub struct AcquireConfig {
 impl Default for AcquireConfig {
     fn default() -> Self {
         Self {
-            detect: LogParams::default(),
+            // σ 1–6 px as blob_log's usual range; a threshold that keeps the
+            // default scene's star (and, when lit, the three reference spots)
+            // and drops the AO halo's speckles and the spots' Airy rings.
+            detect: LogParams {
+                threshold: 300.0,
+                ..LogParams::default()
+            },
             hot_pixels: HotPixelParams::default(),
             threshold_step: 1.25,
             sigma_step: 0.25,

@@ -1,0 +1,313 @@
+//! The command line end to end: the subcommands' outputs, their JSON shapes
+//! and their messages on bad input.
+
+use std::path::Path;
+use std::process::{Command, Output};
+
+fn smf(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_smfcouple"))
+        .args(args)
+        .output()
+        .expect("the binary runs")
+}
+
+fn stdout(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stdout).into_owned()
+}
+
+fn stderr(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+fn json(o: &Output) -> serde_json::Value {
+    assert!(o.status.success(), "{}", stderr(o));
+    serde_json::from_str(&stdout(o)).unwrap_or_else(|e| panic!("{e}: {}", stdout(o)))
+}
+
+#[test]
+fn detect_without_hot_pixel_fix_is_exactly_blob_log() {
+    let refs: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string("tests/fixtures/parity/blob_log_reference.json").unwrap(),
+    )
+    .unwrap();
+    let case = &refs["cases"][0];
+    assert_eq!(case["frame"], "single_0.fits");
+    let p = &case["params"];
+    let v = json(&smf(&[
+        "detect",
+        "tests/fixtures/parity/single_0.fits",
+        "--no-hot-pixel-fix",
+        "--json",
+        "--min-sigma",
+        &p["min_sigma"].to_string(),
+        "--max-sigma",
+        &p["max_sigma"].to_string(),
+        "--num-sigma",
+        &p["num_sigma"].to_string(),
+        "--threshold",
+        &p["threshold"].to_string(),
+    ]));
+    let got: Vec<(u64, u64, f64)> = v["blobs"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|b| {
+            (
+                b["y"].as_u64().unwrap(),
+                b["x"].as_u64().unwrap(),
+                b["sigma"].as_f64().unwrap(),
+            )
+        })
+        .collect();
+    let want: Vec<(u64, u64, f64)> = case["blobs"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|b| {
+            (
+                b[0].as_f64().unwrap() as u64,
+                b[1].as_f64().unwrap() as u64,
+                b[2].as_f64().unwrap(),
+            )
+        })
+        .collect();
+    assert_eq!(got.len(), want.len());
+    for (g, w) in got.iter().zip(&want) {
+        assert_eq!((g.0, g.1), (w.0, w.1));
+        assert!((g.2 - w.2).abs() < 1e-5);
+    }
+    assert_eq!(v["hot_pixels"].as_array().unwrap().len(), 0);
+}
+
+#[test]
+fn detect_fixes_hot_pixels_and_writes_ds9_regions() {
+    let dir = tempfile::tempdir().unwrap();
+    let reg = dir.path().join("blobs.reg");
+    let v = json(&smf(&[
+        "detect",
+        "tests/fixtures/parity/single_0.fits",
+        "--json",
+        "--threshold",
+        "100",
+        "--regions",
+        reg.to_str().unwrap(),
+    ]));
+    let truth: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string("tests/fixtures/parity/truth.json").unwrap())
+            .unwrap();
+    // Every hot pixel of the truth file corrected, and only spots left.
+    assert_eq!(
+        v["hot_pixels"].as_array().unwrap().len(),
+        truth["single_0"]["hot_pixels"].as_array().unwrap().len()
+    );
+    let blobs = v["blobs"].as_array().unwrap();
+    assert_eq!(blobs.len(), 4, "{blobs:?}");
+    let text = std::fs::read_to_string(&reg).unwrap();
+    let mut lines = text.lines();
+    assert_eq!(lines.next(), Some("# Region file format: DS9 version 4.1"));
+    // 1-based: the first blob's integer peak + 1.
+    let (x, y) = (
+        blobs[0]["x"].as_u64().unwrap(),
+        blobs[0]["y"].as_u64().unwrap(),
+    );
+    assert!(
+        text.contains(&format!(
+            "circle({:.3},{:.3},",
+            x as f64 + 1.0,
+            y as f64 + 1.0
+        )),
+        "{text}"
+    );
+    assert_eq!(text.matches("point(").count(), 4);
+}
+
+#[test]
+fn simulate_writes_frames_that_detect_reads() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("seq");
+    let o = smf(&[
+        "simulate",
+        "--frames",
+        "3",
+        "--seed",
+        "4",
+        "--out",
+        out.to_str().unwrap(),
+        "--dtype",
+        "u16",
+        "--compress",
+        "--refs-on-at",
+        "2",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(stdout(&o).contains("wrote 3 frames"));
+    for k in 0..3 {
+        assert!(out.join(format!("frame_{k:05}.fits")).exists());
+    }
+    let detect = |k: usize| {
+        let f = out.join(format!("frame_{k:05}.fits"));
+        json(&smf(&[
+            "detect",
+            f.to_str().unwrap(),
+            "--json",
+            "--threshold",
+            "1200",
+        ]))
+    };
+    let (off, on) = (detect(0), detect(2));
+    let n_off = off["blobs"].as_array().unwrap().len();
+    let n_on = on["blobs"].as_array().unwrap().len();
+    assert!(n_off >= 1);
+    assert_eq!(
+        n_on,
+        n_off + 3,
+        "three reference spots appear: {n_off} → {n_on}"
+    );
+}
+
+#[test]
+fn headless_json_has_the_summary_keys_and_telemetry_every_frame() {
+    let dir = tempfile::tempdir().unwrap();
+    let csv = dir.path().join("run.csv");
+    let v = json(&smf(&[
+        "headless",
+        "--frames",
+        "90",
+        "--seed",
+        "2",
+        "--telemetry",
+        csv.to_str().unwrap(),
+        "--json",
+    ]));
+    for key in [
+        "frames",
+        "locked_at_frame",
+        "initial_separation_mfd",
+        "final_separation_mfd",
+        "r_mean_last50",
+        "final_state",
+        "frames_dropped",
+    ] {
+        assert!(v.get(key).is_some(), "missing {key}: {v}");
+    }
+    assert_eq!(v["frames"], 90);
+    assert_eq!(v["frames_dropped"], 0);
+    let text = std::fs::read_to_string(&csv).unwrap();
+    let header = text.lines().next().unwrap();
+    for col in [
+        "frame",
+        "t",
+        "state",
+        "star_x",
+        "star_y",
+        "fiber_x",
+        "fiber_y",
+        "separation_px",
+        "separation_mfd",
+        "eta",
+        "eta_max",
+        "r",
+        "r_avg10",
+    ] {
+        assert!(header.split(',').any(|c| c == col), "missing column {col}");
+    }
+    assert_eq!(text.lines().count(), 91, "a row per frame");
+}
+
+#[test]
+fn ao_json_has_the_fig1_keys() {
+    let v = json(&smf(&["ao", "--realizations", "6", "--json"]));
+    assert_eq!(v["d_over_r0"], 11.0);
+    for side in ["off", "on"] {
+        for key in [
+            "on_axis_mean",
+            "on_axis_std",
+            "image_max_mean",
+            "mean_psf_peak",
+        ] {
+            assert!(v[side][key].is_number(), "{side}.{key}: {v}");
+        }
+    }
+    let (off, on) = (
+        v["off"]["on_axis_mean"].as_f64().unwrap(),
+        v["on"]["on_axis_mean"].as_f64().unwrap(),
+    );
+    assert!(off < 0.06 && on > 0.3, "off {off} on {on}");
+}
+
+#[test]
+fn contamination_json_and_report_files() {
+    let v = json(&smf(&[
+        "contamination",
+        "--separations",
+        "2:6:2",
+        "--realizations",
+        "4",
+        "--json",
+    ]));
+    let a = v.as_array().unwrap();
+    assert_eq!(a.len(), 3);
+    assert_eq!(a[0]["separation_mfd"], 2.0);
+    assert!(a[0]["mean"].as_f64().unwrap() > a[2]["mean"].as_f64().unwrap());
+    let dir = tempfile::tempdir().unwrap();
+    let o = smf(&["report", "--out", dir.path().to_str().unwrap()]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    for f in [
+        "fig1_ao.png",
+        "fig1_ao.svg",
+        "fig5_acquisition.png",
+        "fig5_acquisition.svg",
+        "fig7_contamination.png",
+        "fig7_contamination.svg",
+        "report.md",
+    ] {
+        let p = dir.path().join(f);
+        assert!(Path::new(&p).exists(), "{f}");
+        assert!(std::fs::metadata(&p).unwrap().len() > 500, "{f} is empty");
+    }
+    let md = std::fs::read_to_string(dir.path().join("report.md")).unwrap();
+    assert!(
+        md.contains("## Fig. 5") && md.contains("holding from: frame"),
+        "{md}"
+    );
+}
+
+#[test]
+fn bad_input_gets_a_message_naming_what_is_wrong() {
+    let o = smf(&["detect", "no/such/frame.fits"]);
+    assert!(!o.status.success());
+    assert!(
+        stderr(&o).contains("no/such/frame.fits: no such file"),
+        "{}",
+        stderr(&o)
+    );
+
+    let o = smf(&[
+        "detect",
+        "tests/fixtures/parity/single_0.fits",
+        "--num-sigma",
+        "0",
+    ]);
+    assert!(!o.status.success());
+    assert!(
+        stderr(&o).contains("invalid detection parameter num_sigma = 0"),
+        "{}",
+        stderr(&o)
+    );
+
+    let o = smf(&["headless", "--scene", "nosuch.toml"]);
+    assert!(!o.status.success());
+    assert!(stderr(&o).contains("nosuch.toml"), "{}", stderr(&o));
+
+    let o = smf(&["headless", "--select", "biggest"]);
+    assert!(!o.status.success());
+    assert!(
+        stderr(&o).contains("expected brightest, index:K or nearest:X,Y"),
+        "{}",
+        stderr(&o)
+    );
+
+    let o = smf(&["contamination", "--separations", "1:x:2"]);
+    assert!(!o.status.success());
+    assert!(stderr(&o).contains("START:STOP:STEP"), "{}", stderr(&o));
+}
