@@ -4,8 +4,11 @@
 //! - [`core`]: the pure science (simulator, detection, identification,
 //!   control, coupling, the acquisition state machine).
 //! - [`io`]: FITS frames in and out, ds9 regions, telemetry.
+//! - [`runtime`]: tokio tasks around the core, the stage link (in-process
+//!   or TCP) and the stage server.
 //! - [`commands`]: the subcommands behind the CLI.
 
 pub mod commands;
 pub mod core;
 pub mod io;
+pub mod runtime;

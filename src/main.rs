@@ -31,6 +31,8 @@ enum Command {
     Report(commands::report::Args),
     /// Time each stage of the pipeline (medians over repeated runs).
     Bench(commands::bench::Args),
+    /// Serve the simulated fiber stage over TCP (JSON lines).
+    StageServer(commands::stage_server::Args),
 }
 
 fn main() -> std::process::ExitCode {
@@ -47,6 +49,7 @@ fn main() -> std::process::ExitCode {
         Some(Command::Contamination(a)) => commands::contamination::run(&a),
         Some(Command::Report(a)) => commands::report::run(&a),
         Some(Command::Bench(a)) => commands::bench::run(&a),
+        Some(Command::StageServer(a)) => commands::stage_server::run(&a),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

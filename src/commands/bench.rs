@@ -148,6 +148,18 @@ pub fn measure(only: Option<&str>, scale: f64) -> anyhow::Result<BTreeMap<String
         });
         out.insert("contamination_s".into(), ms / 1e3);
     }
+    if want("pipeline_latency_p99_ms") {
+        out.insert(
+            "pipeline_latency_p99_ms".into(),
+            crate::runtime::bench::pipeline_latency_p99_ms()?,
+        );
+    }
+    if want("stage_roundtrip_ms") {
+        out.insert(
+            "stage_roundtrip_ms".into(),
+            crate::runtime::bench::stage_roundtrip_ms()?,
+        );
+    }
     Ok(out)
 }
 

@@ -1,13 +1,25 @@
 //! `headless`: the whole acquisition with the simulator in the loop and no
 //! terminal: a scripted operator selects and confirms, the summary is
 //! printed and every frame's telemetry can be written.
+//!
+//! It runs through the runtime's tasks (source, core, stage, telemetry,
+//! a counting display), with the in-process stage or `--stage
+//! tcp://HOST:PORT`. The load run of the runtime is
+//! `headless --frames 60000 --paced-hz 1000` (60 s of a 1 kHz camera);
+//! the summary compares frames produced and processed.
 
 use crate::core::acquire::{AcquireConfig, AutoSelect, TargetPoint};
 use crate::core::closed_loop::{ClosedLoop, Script};
 use crate::core::sim::scene::{Scene, TipTilt};
 use crate::core::telemetry::{Summary, summarize};
 use crate::io::telemetry::TelemetryWriter;
+use crate::runtime::stage::LinkTimeouts;
+use crate::runtime::{
+    RunReport, Runtime, RuntimeConfig, Source, StageLink, spawn_counting_display,
+};
+use serde::Serialize;
 use std::path::PathBuf;
+use std::time::Duration;
 
 #[derive(clap::Args, Debug)]
 pub struct Args {
@@ -41,6 +53,41 @@ pub struct Args {
     /// Print the summary as one JSON object.
     #[arg(long)]
     pub json: bool,
+    /// The fiber stage: `tcp://HOST:PORT` for a `stage-server`; default
+    /// the simulator's own stage. A server on the wall clock wants a paced
+    /// camera (`--paced-hz 20` for the default 50 ms frames); one started
+    /// with `--clock client` follows the frame times at any speed.
+    #[arg(long)]
+    pub stage: Option<String>,
+    /// Pace the simulated camera at this many frames per second of wall
+    /// time; it then free-runs (stage commands act when they arrive) and
+    /// its frame period is 1/HZ unless --frame-period says otherwise.
+    /// Without it the camera waits for the answer to each frame, which
+    /// reproduces the in-process closed loop exactly.
+    #[arg(long)]
+    pub paced_hz: Option<f64>,
+    /// Frame period of the simulated camera, seconds (default: the
+    /// scene's, or 1/HZ with --paced-hz).
+    #[arg(long)]
+    pub frame_period: Option<f64>,
+    /// Stage link timeout for one request, milliseconds.
+    #[arg(long, default_value_t = 50)]
+    pub stage_timeout_ms: u64,
+}
+
+/// The summary of a headless run: the acquisition's figures and the
+/// runtime's frame counters.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct HeadlessSummary {
+    #[serde(flatten)]
+    pub summary: Summary,
+    pub frames_produced: u64,
+    pub frames_processed: u64,
+    pub frames_shown: u64,
+    pub telemetry_rows: u64,
+    /// Frames the paced camera made more than one period late.
+    pub frames_late: u64,
+    pub stage_link_downs: u64,
 }
 
 #[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
@@ -63,6 +110,20 @@ pub fn build(a: &Args) -> anyhow::Result<ClosedLoop> {
         );
         scene.tip_tilt = (g > 0.0).then_some(TipTilt { gain: g });
     }
+    if let Some(hz) = a.paced_hz {
+        anyhow::ensure!(
+            hz > 0.0 && hz.is_finite(),
+            "--paced-hz is a frame rate above 0, got {hz}"
+        );
+        scene.frame_period = 1.0 / hz;
+    }
+    if let Some(p) = a.frame_period {
+        anyhow::ensure!(
+            p > 0.0 && p.is_finite(),
+            "--frame-period is a time in seconds above 0, got {p}"
+        );
+        scene.frame_period = p;
+    }
     let cfg = AcquireConfig {
         target_point: match a.target {
             Target::Centroid => TargetPoint::Centroid,
@@ -78,36 +139,76 @@ pub fn build(a: &Args) -> anyhow::Result<ClosedLoop> {
     Ok(ClosedLoop::new(scene, a.seed, cfg, script)?)
 }
 
+/// The runtime configuration the arguments describe.
+pub fn runtime_config(a: &Args) -> anyhow::Result<RuntimeConfig> {
+    let cl = build(a)?;
+    let stage = match &a.stage {
+        None => StageLink::InProcess,
+        Some(addr) => StageLink::Tcp {
+            addr: addr.clone(),
+            timeouts: LinkTimeouts {
+                request: Duration::from_millis(a.stage_timeout_ms.max(1)),
+                ..LinkTimeouts::default()
+            },
+        },
+    };
+    Ok(RuntimeConfig {
+        frames: a.frames,
+        paced_hz: a.paced_hz,
+        lockstep: a.paced_hz.is_none(),
+        acquire: cl.acq.config().clone(),
+        script: cl.script.clone(),
+        stage,
+        keep_rows: true,
+        telemetry: a
+            .telemetry
+            .as_ref()
+            .map(TelemetryWriter::create)
+            .transpose()?,
+        ..RuntimeConfig::default()
+    })
+}
+
+/// Run the acquisition through the runtime; the report and its summary.
+pub fn run_report(a: &Args) -> anyhow::Result<(RunReport, HeadlessSummary)> {
+    let cl = build(a)?;
+    let cfg = runtime_config(a)?;
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()?;
+    let rep = rt.block_on(async {
+        let run = Runtime::start(Source::Simulator(Box::new(cl.sim)), cfg).await?;
+        let display = spawn_counting_display(&run);
+        let rep = run.finish().await;
+        let _ = display.await;
+        rep
+    })?;
+    let summary = HeadlessSummary {
+        summary: summarize(&rep.rows, rep.frames_dropped()),
+        frames_produced: rep.produced,
+        frames_processed: rep.processed,
+        frames_shown: rep.shown,
+        telemetry_rows: rep.telemetry_rows,
+        frames_late: rep.late_frames,
+        stage_link_downs: rep.link_downs,
+    };
+    Ok((rep, summary))
+}
+
 pub fn run(a: &Args) -> anyhow::Result<()> {
-    let mut cl = build(a)?;
-    let mut writer = a
-        .telemetry
-        .as_ref()
-        .map(TelemetryWriter::create)
-        .transpose()?;
-    let mut rows = Vec::with_capacity(a.frames);
-    for _ in 0..a.frames {
-        let (_, row) = cl.step();
-        if let Some(w) = writer.as_mut() {
-            w.write(&row)?;
-        }
-        rows.push(row);
-    }
-    if let Some(w) = writer {
-        w.finish()?;
-    }
-    let summary = summarize(&rows, 0);
+    let (rep, s) = run_report(a)?;
     if a.json {
-        println!("{}", serde_json::to_string(&summary)?);
+        println!("{}", serde_json::to_string(&s)?);
     } else {
-        print_summary(&summary, &cl);
+        print_summary(&s, &rep);
     }
     Ok(())
 }
 
-fn print_summary(s: &Summary, cl: &ClosedLoop) {
+fn print_summary(h: &HeadlessSummary, rep: &RunReport) {
+    let s = &h.summary;
     let opt = |v: Option<u64>| v.map_or("never".to_string(), |k| format!("frame {k}"));
-    println!("frames processed          {}", s.frames);
     println!("references identified     {}", opt(s.identified_at_frame));
     println!("locked (holding)          {}", opt(s.locked_at_frame));
     println!(
@@ -122,9 +223,15 @@ fn print_summary(s: &Summary, cl: &ClosedLoop) {
     println!("eta, last 50              {:.3}", s.eta_mean_last50);
     println!("final state               {}", s.final_state);
     if let crate::core::acquire::Phase::Failed(why) | crate::core::acquire::Phase::Safe(why) =
-        cl.acq.phase()
+        &rep.final_phase
     {
         println!("reason                    {why}");
     }
+    println!("frames produced           {}", h.frames_produced);
+    println!("frames processed          {}", h.frames_processed);
     println!("frames dropped            {}", s.frames_dropped);
+    println!("frames shown              {}", h.frames_shown);
+    println!("telemetry rows            {}", h.telemetry_rows);
+    println!("frames late (paced)       {}", h.frames_late);
+    println!("stage link downs          {}", h.stage_link_downs);
 }

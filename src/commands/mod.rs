@@ -8,3 +8,4 @@ pub mod detect;
 pub mod headless;
 pub mod report;
 pub mod simulate;
+pub mod stage_server;

@@ -1,0 +1,812 @@
+//! The runtime: the pure core wrapped in tokio tasks, the way the paper ran
+//! image generation, logic, stage control and interface as separate
+//! programs exchanging data without loss.
+//!
+//! Tasks and the edges between them:
+//!
+//! ```text
+//!  source ──frames (bounded, back-pressure)──▶ core ──telemetry (bounded)──▶ telemetry
+//!    ▲  ▲                                      │  │
+//!    │  └──plant updates (refs on/off)─────────┘  ├──display (watch: newest only)──▶ interface
+//!    │                                             │
+//!    └──position requests──▶ stage ◀──commands─────┘
+//!                              │
+//!                              └──link down/up (Command)──▶ core
+//! ```
+//!
+//! - source (a blocking thread): the simulator, or pre-rendered frames
+//!   cycled; paced on the wall clock or as fast as the core takes them.
+//!   Every frame goes to the core in order: the frame edge is a bounded
+//!   channel the source waits on, never a try-send that drops.
+//! - core: owns the `Acquisition` and calls it synchronously per frame,
+//!   with the scripted operator of `ClosedLoop` and the commands of the
+//!   interface and the stage link.
+//! - stage: owns the `Stage` (in-process or TCP), serializes commands and
+//!   position queries, sends heartbeats, reports link loss and recovery to
+//!   the core as `Command::StageLinkDown` / `StageLinkUp`, reconnects.
+//! - telemetry: one row per processed frame, never skipped.
+//! - interface: reads the newest `View` from a watch channel (it may skip).
+//!
+//! Order of events for frame k (the simulator as the source):
+//! 1. in lock-step, the source waits for the core's plant update of frame
+//!    k−1 (its reference-fiber state); otherwise it takes whatever updates
+//!    have arrived;
+//! 2. the source asks the stage task for the position at the frame time;
+//!    the request queues behind every stage command sent so far, so its
+//!    reply means they were applied. With the TCP stage the position comes
+//!    from the server and goes into the simulator (`set_stage_position`);
+//!    the in-process stage *is* the simulator's `StageModel`;
+//! 3. the source renders frame k (`Simulator::step`, which then advances
+//!    the in-process stage by one frame period) and sends it;
+//! 4. the core runs `Acquisition::frame`, the script, and routes the
+//!    effects: velocity and stop to the stage task, reference fibers to the
+//!    source; then the telemetry and display get the frame and snapshot.
+//!
+//! With the in-process stage in lock-step this is exactly `ClosedLoop::step`,
+//! so the same seed gives the same telemetry. A paced camera free-runs
+//! (no lock-step): commands then reach the plant when they arrive.
+
+pub mod bench;
+pub mod protocol;
+pub mod server;
+pub mod stage;
+
+use crate::core::acquire::{
+    AcquireConfig, AcquireError, Acquisition, Command, Effect, Level, Phase, Snapshot,
+};
+use crate::core::closed_loop::Script;
+use crate::core::frame::{Frame, Point};
+use crate::core::sim::simulator::Simulator;
+use crate::core::sim::stage::{StageModel, StageParams};
+use crate::core::telemetry::{Telemetry, TelemetryRow};
+use crate::io::telemetry::{TelemetryError, TelemetryWriter};
+use stage::{InProcessStage, LinkTimeouts, ModelStage, Stage, StageError, TcpStage};
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+use tokio::sync::{mpsc, oneshot, watch};
+use tokio::task::JoinHandle;
+
+/// Frames counted on the way through (the panel and the summary show them).
+#[derive(Debug, Default)]
+pub struct Counters {
+    /// Frames the source made.
+    pub produced: AtomicU64,
+    /// Frames the core processed.
+    pub processed: AtomicU64,
+    /// Views the interface drew (it may skip frames).
+    pub shown: AtomicU64,
+    /// Telemetry rows written.
+    pub telemetry: AtomicU64,
+    /// Stage commands issued.
+    pub stage_commands: AtomicU64,
+}
+
+impl Counters {
+    pub fn get(c: &AtomicU64) -> u64 {
+        c.load(Ordering::SeqCst)
+    }
+}
+
+/// Where frames come from.
+pub enum Source {
+    /// The simulator, also the plant (its stage, its reference fibers).
+    Simulator(Box<Simulator>),
+    /// Pre-rendered frames: all once, then `frames[repeat_from..]` over and
+    /// over, re-numbered and re-timed at `period` seconds of frame time. A
+    /// cheap source for load runs; with the in-process link its stage is a
+    /// bare `StageModel` (the frames do not follow it).
+    Cycle {
+        frames: Vec<Frame>,
+        repeat_from: usize,
+        period: f64,
+    },
+}
+
+/// Which stage the effects drive.
+#[derive(Clone, Debug, PartialEq)]
+pub enum StageLink {
+    /// The simulator's own stage.
+    InProcess,
+    /// A `stage-server` at `tcp://HOST:PORT`.
+    Tcp {
+        addr: String,
+        timeouts: LinkTimeouts,
+    },
+}
+
+/// How a run is set up.
+pub struct RuntimeConfig {
+    /// Frames the source makes.
+    pub frames: usize,
+    /// Pace the source at this many frames per wall-clock second (None: as
+    /// fast as the core takes them).
+    pub paced_hz: Option<f64>,
+    /// The source waits for the core's answer to each frame before the
+    /// next (the simulator as a reproducible plant).
+    pub lockstep: bool,
+    /// Capacity of the bounded frame and telemetry channels.
+    pub capacity: usize,
+    pub acquire: AcquireConfig,
+    pub script: Script,
+    pub stage: StageLink,
+    /// Keep every telemetry row in the report.
+    pub keep_rows: bool,
+    /// Stream the rows to a file as well.
+    pub telemetry: Option<TelemetryWriter>,
+}
+
+impl Default for RuntimeConfig {
+    fn default() -> Self {
+        Self {
+            frames: 200,
+            paced_hz: None,
+            lockstep: true,
+            capacity: 8,
+            acquire: AcquireConfig::default(),
+            script: Script::default(),
+            stage: StageLink::InProcess,
+            keep_rows: true,
+            telemetry: None,
+        }
+    }
+}
+
+/// What the interface draws: the newest frame and the state after it.
+#[derive(Clone, Debug)]
+pub struct View {
+    pub frame: Arc<Frame>,
+    pub snapshot: Snapshot,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum RuntimeError {
+    #[error(transparent)]
+    Acquire(#[from] AcquireError),
+    #[error(transparent)]
+    Stage(#[from] StageError),
+    #[error(transparent)]
+    Telemetry(#[from] TelemetryError),
+    #[error("runtime setting '{field}' is {value}: {expected}")]
+    Setting {
+        field: &'static str,
+        value: String,
+        expected: &'static str,
+    },
+    #[error("runtime task '{0}' ended abnormally: {1}")]
+    Task(&'static str, String),
+}
+
+/// A message of the core, with the frame it came with.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Logged {
+    pub frame: u64,
+    pub level: Level,
+    pub text: String,
+}
+
+/// What a run amounted to.
+#[derive(Debug)]
+pub struct RunReport {
+    pub rows: Vec<TelemetryRow>,
+    pub messages: Vec<Logged>,
+    pub final_phase: Phase,
+    pub produced: u64,
+    pub processed: u64,
+    pub shown: u64,
+    pub telemetry_rows: u64,
+    /// Frames the paced source produced more than one period late.
+    pub late_frames: u64,
+    /// Largest lag of the paced source behind its schedule, ms.
+    pub max_lag_ms: f64,
+    /// Frame produced → stage command issued, ms, one per velocity or stop
+    /// command of a frame: (frame index, ms).
+    pub latencies_ms: Vec<(u64, f64)>,
+    /// Times the stage link went down.
+    pub link_downs: u64,
+    /// Velocity commands issued after each link-down, until it came back:
+    /// must stay 0.
+    pub commands_while_down: u64,
+}
+
+impl RunReport {
+    /// Frames lost between source and core (must be 0).
+    pub fn frames_dropped(&self) -> u64 {
+        self.produced.saturating_sub(self.processed)
+    }
+}
+
+/// A started run.
+pub struct Runtime {
+    /// Operator commands into the core (the TUI's keys).
+    pub commands: mpsc::UnboundedSender<Command>,
+    /// The newest view.
+    pub display: watch::Receiver<Option<Arc<View>>>,
+    pub counters: Arc<Counters>,
+    join: JoinHandle<Result<RunReport, RuntimeError>>,
+}
+
+/// A frame with the instant the source finished it.
+struct Timed {
+    frame: Frame,
+    at: Instant,
+}
+
+/// The core's answer to the source for one frame.
+struct PlantUpdate {
+    refs: Option<bool>,
+}
+
+/// Requests to the stage task, served in order.
+enum StageRequest {
+    Velocity(Point, u64, Instant),
+    Stop(u64, Option<Instant>),
+    Position(f64, oneshot::Sender<Option<Point>>),
+}
+
+#[derive(Default)]
+struct SourceReport {
+    late: u64,
+    max_lag_ms: f64,
+}
+
+#[derive(Default)]
+struct StageReport {
+    latencies_ms: Vec<(u64, f64)>,
+    link_downs: u64,
+    commands_while_down: u64,
+}
+
+struct CoreReport {
+    messages: Vec<Logged>,
+    final_phase: Phase,
+}
+
+impl Runtime {
+    /// Start the tasks on the current tokio runtime (multi-threaded: the
+    /// source runs on a blocking thread).
+    pub async fn start(source: Source, mut cfg: RuntimeConfig) -> Result<Runtime, RuntimeError> {
+        if cfg.capacity == 0 {
+            return Err(RuntimeError::Setting {
+                field: "capacity",
+                value: "0".into(),
+                expected: "at least 1 frame",
+            });
+        }
+        if let Some(hz) = cfg.paced_hz
+            && !(hz > 0.0 && hz.is_finite())
+        {
+            return Err(RuntimeError::Setting {
+                field: "paced_hz",
+                value: hz.to_string(),
+                expected: "a positive frame rate",
+            });
+        }
+        let period = match &source {
+            Source::Simulator(sim) => sim.frame_period(),
+            Source::Cycle {
+                frames,
+                repeat_from,
+                period,
+            } => {
+                if *repeat_from >= frames.len() || period.is_nan() || *period <= 0.0 {
+                    return Err(RuntimeError::Setting {
+                        field: "cycle",
+                        value: format!(
+                            "{} frames repeated from {repeat_from}, period {period}",
+                            frames.len()
+                        ),
+                        expected: "frames to repeat and a positive period",
+                    });
+                }
+                *period
+            }
+        };
+        // As in ClosedLoop: the frame period from the source, the speed
+        // limit from the stage.
+        cfg.acquire.frame_period = period;
+        if let Source::Simulator(s) = &source {
+            cfg.acquire.pi.max_speed = cfg.acquire.pi.max_speed.min(s.stage().params.max_speed);
+        }
+        let acq = Acquisition::new(cfg.acquire.clone())?;
+        let telemetry = Telemetry::new(acq.config().mfd);
+
+        let counters = Arc::new(Counters::default());
+        let (frame_tx, frame_rx) = mpsc::channel::<Timed>(cfg.capacity);
+        let (tele_tx, tele_rx) = mpsc::channel::<(Arc<Frame>, Snapshot)>(cfg.capacity);
+        let (cmd_tx, cmd_rx) = mpsc::unbounded_channel::<Command>();
+        let (plant_tx, plant_rx) = mpsc::unbounded_channel::<PlantUpdate>();
+        let (stage_tx, stage_rx) = mpsc::channel::<StageRequest>(64);
+        let (view_tx, view_rx) = watch::channel::<Option<Arc<View>>>(None);
+
+        // The plant: shared between the source (steps it) and the
+        // in-process stage (commands it); never locked across an await.
+        let src = match source {
+            Source::Simulator(s) => SourceKind::Sim(Arc::new(Mutex::new(*s))),
+            Source::Cycle {
+                frames,
+                repeat_from,
+                period,
+            } => SourceKind::Cycle(frames, repeat_from, period),
+        };
+        let stage_task: JoinHandle<StageReport> = match &cfg.stage {
+            StageLink::InProcess => {
+                let idle = Duration::from_secs(3600);
+                match &src {
+                    SourceKind::Sim(s) => tokio::spawn(stage_loop(
+                        InProcessStage::new(s.clone()),
+                        stage_rx,
+                        cmd_tx.clone(),
+                        counters.clone(),
+                        idle,
+                        idle,
+                    )),
+                    SourceKind::Cycle(frames, ..) => {
+                        let start = frames
+                            .first()
+                            .and_then(|f| f.meta.fiber)
+                            .unwrap_or_default();
+                        tokio::spawn(stage_loop(
+                            ModelStage::new(StageModel::new(StageParams::default(), start)),
+                            stage_rx,
+                            cmd_tx.clone(),
+                            counters.clone(),
+                            idle,
+                            idle,
+                        ))
+                    }
+                }
+            }
+            StageLink::Tcp { addr, timeouts } => {
+                let st = TcpStage::new(addr, timeouts.clone())?;
+                tokio::spawn(stage_loop(
+                    st,
+                    stage_rx,
+                    cmd_tx.clone(),
+                    counters.clone(),
+                    timeouts.heartbeat,
+                    timeouts.retry,
+                ))
+            }
+        };
+
+        let source_cfg = SourceCfg {
+            frames: cfg.frames,
+            paced_hz: cfg.paced_hz,
+            lockstep: cfg.lockstep,
+            external: matches!(cfg.stage, StageLink::Tcp { .. }),
+        };
+        let c = counters.clone();
+        let stx = stage_tx.clone();
+        let source_task = tokio::task::spawn_blocking(move || {
+            source_loop(src, source_cfg, frame_tx, plant_rx, stx, c)
+        });
+
+        let core_task = tokio::spawn(core_loop(
+            acq,
+            cfg.script.clone(),
+            cfg.lockstep,
+            frame_rx,
+            cmd_rx,
+            stage_tx,
+            plant_tx,
+            tele_tx,
+            view_tx,
+            counters.clone(),
+        ));
+        let tele_task = tokio::spawn(telemetry_loop(
+            telemetry,
+            tele_rx,
+            cfg.telemetry.take(),
+            cfg.keep_rows,
+            counters.clone(),
+        ));
+        let c = counters.clone();
+        let join = tokio::spawn(async move {
+            let src = source_task
+                .await
+                .map_err(|e| RuntimeError::Task("source", e.to_string()))?;
+            let core = core_task
+                .await
+                .map_err(|e| RuntimeError::Task("core", e.to_string()))?;
+            let rows = tele_task
+                .await
+                .map_err(|e| RuntimeError::Task("telemetry", e.to_string()))??;
+            let stage = stage_task
+                .await
+                .map_err(|e| RuntimeError::Task("stage", e.to_string()))?;
+            Ok(RunReport {
+                rows,
+                messages: core.messages,
+                final_phase: core.final_phase,
+                produced: Counters::get(&c.produced),
+                processed: Counters::get(&c.processed),
+                shown: Counters::get(&c.shown),
+                telemetry_rows: Counters::get(&c.telemetry),
+                late_frames: src.late,
+                max_lag_ms: src.max_lag_ms,
+                latencies_ms: stage.latencies_ms,
+                link_downs: stage.link_downs,
+                commands_while_down: stage.commands_while_down,
+            })
+        });
+        Ok(Runtime {
+            commands: cmd_tx,
+            display: view_rx,
+            counters,
+            join,
+        })
+    }
+
+    /// Wait for the run to end (the source made all its frames and
+    /// everything downstream drained).
+    pub async fn finish(self) -> Result<RunReport, RuntimeError> {
+        drop(self.commands);
+        self.join
+            .await
+            .map_err(|e| RuntimeError::Task("supervisor", e.to_string()))?
+    }
+}
+
+/// A headless interface: counts every view it draws (it draws the newest
+/// one whenever it wakes up) until the run ends.
+pub fn spawn_counting_display(rt: &Runtime) -> JoinHandle<()> {
+    let mut rx = rt.display.clone();
+    let c = rt.counters.clone();
+    tokio::spawn(async move {
+        while rx.changed().await.is_ok() {
+            if rx.borrow_and_update().is_some() {
+                c.shown.fetch_add(1, Ordering::SeqCst);
+            }
+        }
+    })
+}
+
+enum SourceKind {
+    Sim(Arc<Mutex<Simulator>>),
+    Cycle(Vec<Frame>, usize, f64),
+}
+
+struct SourceCfg {
+    frames: usize,
+    paced_hz: Option<f64>,
+    lockstep: bool,
+    external: bool,
+}
+
+fn lock(s: &Mutex<Simulator>) -> std::sync::MutexGuard<'_, Simulator> {
+    s.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+fn source_loop(
+    src: SourceKind,
+    cfg: SourceCfg,
+    frame_tx: mpsc::Sender<Timed>,
+    mut plant_rx: mpsc::UnboundedReceiver<PlantUpdate>,
+    stage_tx: mpsc::Sender<StageRequest>,
+    counters: Arc<Counters>,
+) -> SourceReport {
+    let mut rep = SourceReport::default();
+    let mut start = Instant::now();
+    let mut anchor = 0usize;
+    let period = cfg.paced_hz.map(|hz| Duration::from_secs_f64(1.0 / hz));
+    let mut refs = None;
+    for k in 0..cfg.frames {
+        if let Some(p) = period {
+            let due = start + p * (k - anchor) as u32;
+            let now = Instant::now();
+            if due > now {
+                std::thread::sleep(due - now);
+            } else {
+                let lag = now - due;
+                rep.max_lag_ms = rep.max_lag_ms.max(lag.as_secs_f64() * 1e3);
+                if lag > p {
+                    // Held up by back-pressure for more than a period: count
+                    // it and keep the rate from here rather than bursting.
+                    rep.late += 1;
+                    start = now;
+                    anchor = k;
+                }
+            }
+        }
+        // 1. the plant updates of the previous frames
+        if cfg.lockstep && k > 0 {
+            match plant_rx.blocking_recv() {
+                Some(u) => refs = u.refs.or(refs),
+                None => break,
+            }
+        }
+        while let Ok(u) = plant_rx.try_recv() {
+            refs = u.refs.or(refs);
+        }
+        // 2. the stage position at the frame time
+        let t = match &src {
+            SourceKind::Sim(s) => lock(s).time(),
+            SourceKind::Cycle(_, _, period) => k as f64 * period,
+        };
+        let (tx, rx) = oneshot::channel();
+        if stage_tx
+            .blocking_send(StageRequest::Position(t, tx))
+            .is_err()
+        {
+            break;
+        }
+        let pos = rx.blocking_recv().ok().flatten();
+        // 3. the frame
+        let frame = match &src {
+            SourceKind::Sim(s) => {
+                let mut sim = lock(s);
+                if let Some(on) = refs.take() {
+                    sim.set_refs(on);
+                }
+                if cfg.external
+                    && let Some(p) = pos
+                {
+                    sim.set_stage_position(p);
+                }
+                sim.step()
+            }
+            SourceKind::Cycle(frames, from, period) => {
+                let i = if k < frames.len() {
+                    k
+                } else {
+                    from + (k - frames.len()) % (frames.len() - from)
+                };
+                let mut f = frames[i].clone();
+                f.meta.index = k as u64;
+                f.meta.t = k as f64 * period;
+                f
+            }
+        };
+        counters.produced.fetch_add(1, Ordering::SeqCst);
+        // Back-pressure: wait for room, never drop.
+        let timed = Timed {
+            frame,
+            at: Instant::now(),
+        };
+        if frame_tx.blocking_send(timed).is_err() {
+            break;
+        }
+    }
+    rep
+}
+
+#[allow(clippy::too_many_arguments)]
+async fn core_loop(
+    mut acq: Acquisition,
+    script: Script,
+    lockstep: bool,
+    mut frame_rx: mpsc::Receiver<Timed>,
+    mut cmd_rx: mpsc::UnboundedReceiver<Command>,
+    stage_tx: mpsc::Sender<StageRequest>,
+    plant_tx: mpsc::UnboundedSender<PlantUpdate>,
+    tele_tx: mpsc::Sender<(Arc<Frame>, Snapshot)>,
+    view_tx: watch::Sender<Option<Arc<View>>>,
+    counters: Arc<Counters>,
+) -> CoreReport {
+    let mut messages = Vec::new();
+    let mut last_frame = 0u64;
+    let mut cmd_open = true;
+    loop {
+        tokio::select! {
+            biased;
+            cmd = cmd_rx.recv(), if cmd_open => {
+                let Some(cmd) = cmd else {
+                    cmd_open = false;
+                    continue;
+                };
+                let fx = acq.command(cmd);
+                let refs = route(&fx, None, &stage_tx, last_frame, &mut messages).await;
+                if refs.is_some() {
+                    let _ = plant_tx.send(PlantUpdate { refs });
+                }
+            }
+            timed = frame_rx.recv() => {
+                let Some(Timed { frame, at }) = timed else { break };
+                let k = frame.meta.index;
+                last_frame = k;
+                let mut fx = acq.frame(&frame);
+                if k == script.select_at {
+                    fx.extend(acq.command(Command::SelectAuto(script.select)));
+                }
+                if k == script.confirm_at {
+                    fx.extend(acq.command(Command::Confirm));
+                }
+                let refs = route(&fx, Some(at), &stage_tx, k, &mut messages).await;
+                if lockstep || refs.is_some() {
+                    let _ = plant_tx.send(PlantUpdate { refs });
+                }
+                counters.processed.fetch_add(1, Ordering::SeqCst);
+                let snap = acq.snapshot().clone();
+                let frame = Arc::new(frame);
+                view_tx.send_replace(Some(Arc::new(View {
+                    frame: frame.clone(),
+                    snapshot: snap.clone(),
+                })));
+                if tele_tx.send((frame, snap)).await.is_err() {
+                    break;
+                }
+            }
+        }
+    }
+    CoreReport {
+        messages,
+        final_phase: acq.phase().clone(),
+    }
+}
+
+/// Send the stage effects to the stage task (in order), log the messages,
+/// and return the reference-fiber state to pass to the source.
+async fn route(
+    fx: &[Effect],
+    at: Option<Instant>,
+    stage_tx: &mpsc::Sender<StageRequest>,
+    frame: u64,
+    log: &mut Vec<Logged>,
+) -> Option<bool> {
+    let mut refs = None;
+    for e in fx {
+        match e {
+            Effect::SetVelocity(v) => {
+                let at = at.unwrap_or_else(Instant::now);
+                let _ = stage_tx.send(StageRequest::Velocity(*v, frame, at)).await;
+            }
+            Effect::StopStage => {
+                let _ = stage_tx.send(StageRequest::Stop(frame, at)).await;
+            }
+            Effect::SetRefs(on) => refs = Some(*on),
+            Effect::Message(level, text) => log.push(Logged {
+                frame,
+                level: *level,
+                text: text.clone(),
+            }),
+        }
+    }
+    refs
+}
+
+async fn stage_loop<S: Stage>(
+    mut stage: S,
+    mut rx: mpsc::Receiver<StageRequest>,
+    cmd_tx: mpsc::UnboundedSender<Command>,
+    counters: Arc<Counters>,
+    heartbeat: Duration,
+    retry: Duration,
+) -> StageReport {
+    let mut rep = StageReport::default();
+    let mut up = match stage.connect().await {
+        Ok(_) => true,
+        Err(e) => {
+            rep.link_downs += 1;
+            let _ = cmd_tx.send(Command::StageLinkDown(e.to_string()));
+            false
+        }
+    };
+    let mut next_retry = Instant::now() + retry;
+    let mut hb = tokio::time::interval(heartbeat);
+    hb.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+    hb.tick().await;
+
+    // Reports a failure once: the core hears it before anything the stage
+    // task answers afterwards (the position reply of the next frame).
+    let down = |e: StageError, up: &mut bool, rep: &mut StageReport| {
+        if *up {
+            *up = false;
+            rep.link_downs += 1;
+            tracing::warn!("{e}");
+            let _ = cmd_tx.send(Command::StageLinkDown(e.to_string()));
+        }
+    };
+    loop {
+        tokio::select! {
+            biased;
+            req = rx.recv() => {
+                let Some(req) = req else { break };
+                match req {
+                    StageRequest::Velocity(v, k, at) => {
+                        if !up {
+                            if v != Point::default() {
+                                rep.commands_while_down += 1;
+                            }
+                            continue;
+                        }
+                        rep.latencies_ms.push((k, at.elapsed().as_secs_f64() * 1e3));
+                        counters.stage_commands.fetch_add(1, Ordering::SeqCst);
+                        if let Err(e) = stage.set_velocity(v).await {
+                            down(e, &mut up, &mut rep);
+                            next_retry = Instant::now() + retry;
+                        }
+                    }
+                    StageRequest::Stop(k, at) => {
+                        if let Some(at) = at {
+                            rep.latencies_ms.push((k, at.elapsed().as_secs_f64() * 1e3));
+                        }
+                        counters.stage_commands.fetch_add(1, Ordering::SeqCst);
+                        if up && let Err(e) = stage.stop().await {
+                            down(e, &mut up, &mut rep);
+                            next_retry = Instant::now() + retry;
+                        }
+                    }
+                    StageRequest::Position(t, reply) => {
+                        if !up && Instant::now() >= next_retry {
+                            up = reconnect(&mut stage, &cmd_tx).await;
+                            next_retry = Instant::now() + retry;
+                        }
+                        let p = if up {
+                            match stage.position(t).await {
+                                Ok(p) => Some(p),
+                                Err(e) => {
+                                    down(e, &mut up, &mut rep);
+                                    next_retry = Instant::now() + retry;
+                                    None
+                                }
+                            }
+                        } else {
+                            None
+                        };
+                        let _ = reply.send(p);
+                    }
+                }
+            }
+            _ = hb.tick() => {
+                if up {
+                    if let Err(e) = stage.heartbeat().await {
+                        down(e, &mut up, &mut rep);
+                        next_retry = Instant::now() + retry;
+                    }
+                } else if Instant::now() >= next_retry {
+                    up = reconnect(&mut stage, &cmd_tx).await;
+                    next_retry = Instant::now() + retry;
+                }
+            }
+        }
+    }
+    if up {
+        let _ = stage.stop().await;
+    }
+    rep
+}
+
+async fn reconnect<S: Stage>(stage: &mut S, cmd_tx: &mpsc::UnboundedSender<Command>) -> bool {
+    match stage.connect().await {
+        Ok(_) => {
+            let _ = cmd_tx.send(Command::StageLinkUp);
+            true
+        }
+        Err(e) => {
+            tracing::debug!("{e}");
+            false
+        }
+    }
+}
+
+async fn telemetry_loop(
+    mut telemetry: Telemetry,
+    mut rx: mpsc::Receiver<(Arc<Frame>, Snapshot)>,
+    mut writer: Option<TelemetryWriter>,
+    keep: bool,
+    counters: Arc<Counters>,
+) -> Result<Vec<TelemetryRow>, RuntimeError> {
+    let mut rows = Vec::new();
+    let mut err = None;
+    while let Some((frame, snap)) = rx.recv().await {
+        let row = telemetry.row(&frame, &snap);
+        if let Some(w) = writer.as_mut()
+            && err.is_none()
+            && let Err(e) = w.write(&row)
+        {
+            err = Some(e);
+        }
+        counters.telemetry.fetch_add(1, Ordering::SeqCst);
+        if keep {
+            rows.push(row);
+        }
+    }
+    if let Some(e) = err {
+        return Err(e.into());
+    }
+    if let Some(w) = writer {
+        w.finish()?;
+    }
+    Ok(rows)
+}
