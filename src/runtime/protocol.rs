@@ -329,7 +329,10 @@ mod tests {
             kind(r#"{"op":"move","x":1e999,"y":0}"#),
             Some(ErrorKind::Malformed)
         );
-        assert_eq!(kind(r#"{"op":"move","x":"1","y":0}"#), Some(ErrorKind::Invalid));
+        assert_eq!(
+            kind(r#"{"op":"move","x":"1","y":0}"#),
+            Some(ErrorKind::Invalid)
+        );
         assert_eq!(
             Request::parse(br#"{"op":"stop"}"#),
             Ok(Request::Stop {}),

@@ -1,0 +1,205 @@
+//! The runtime's task graph: the same telemetry as the synchronous closed
+//! loop, every frame from the source processed in order under a paced
+//! camera, the display allowed to skip and the telemetry not.
+
+use smfcouple::core::acquire::AcquireConfig;
+use smfcouple::core::closed_loop::{ClosedLoop, Script};
+use smfcouple::core::frame::{Frame, Point};
+use smfcouple::core::sim::scene::Scene;
+use smfcouple::core::sim::simulator::Simulator;
+use smfcouple::core::telemetry::TelemetryRow;
+use smfcouple::runtime::{RunReport, Runtime, RuntimeConfig, Source, spawn_counting_display};
+
+fn rt() -> tokio::runtime::Runtime {
+    tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .unwrap()
+}
+
+fn run(source: Source, cfg: RuntimeConfig) -> RunReport {
+    rt().block_on(async {
+        let run = Runtime::start(source, cfg).await.unwrap();
+        let display = spawn_counting_display(&run);
+        let rep = run.finish().await.unwrap();
+        display.await.unwrap();
+        rep
+    })
+}
+
+fn csv(rows: &[TelemetryRow]) -> Vec<String> {
+    rows.iter().map(|r| r.csv()).collect()
+}
+
+#[test]
+fn in_process_lockstep_gives_the_closed_loop_telemetry_bit_for_bit() {
+    for seed in [1u64, 7] {
+        let scene = Scene::preset("single").unwrap();
+        let mut cl = ClosedLoop::new(
+            scene.clone(),
+            seed,
+            AcquireConfig::default(),
+            Script::default(),
+        )
+        .unwrap();
+        let expected = cl.run(150);
+        let sim = Simulator::new(scene, seed).unwrap();
+        let rep = run(
+            Source::Simulator(Box::new(sim)),
+            RuntimeConfig {
+                frames: 150,
+                ..RuntimeConfig::default()
+            },
+        );
+        assert_eq!(rep.produced, 150);
+        assert_eq!(rep.processed, 150);
+        assert_eq!(rep.frames_dropped(), 0);
+        // Bit for bit: the rows with all their digits, and the raw floats.
+        assert_eq!(csv(&rep.rows), csv(&expected), "seed {seed}");
+        for (a, b) in rep.rows.iter().zip(&expected) {
+            assert_eq!(a.true_fiber_x.to_bits(), b.true_fiber_x.to_bits());
+            assert_eq!(a.vx.to_bits(), b.vx.to_bits());
+            assert_eq!(a.eta.to_bits(), b.eta.to_bits());
+        }
+        assert_eq!(rep.rows.last().unwrap().state, "holding", "seed {seed}");
+        assert_eq!(
+            rep.final_phase.name(),
+            "holding",
+            "the report's phase is the core's"
+        );
+        // Stage commands went through the stage task: one per closed-loop
+        // frame but the one on which identification closed the loop.
+        let closed = expected
+            .iter()
+            .filter(|r| r.state == "aligning" || r.state == "holding")
+            .count();
+        assert!(
+            rep.latencies_ms.len() + 1 >= closed,
+            "{} commands, {closed} closed-loop frames",
+            rep.latencies_ms.len()
+        );
+    }
+}
+
+#[test]
+fn paced_1khz_camera_loses_no_frame_and_telemetry_has_every_one() {
+    // 1 s of a 1 kHz camera with 1 ms frames, free-running, with a frame
+    // channel of only 2 frames: the detection phase (several ms a frame)
+    // holds the camera back through back-pressure instead of dropping.
+    let mut scene = Scene::preset("single").unwrap();
+    scene.frame_period = 1e-3;
+    let sim = Simulator::new(scene, 3).unwrap();
+    let n = 1000;
+    let rep = run(
+        Source::Simulator(Box::new(sim)),
+        RuntimeConfig {
+            frames: n,
+            paced_hz: Some(1000.0),
+            lockstep: false,
+            capacity: 2,
+            ..RuntimeConfig::default()
+        },
+    );
+    println!(
+        "produced {} processed {} shown {} late {} max lag {:.1} ms",
+        rep.produced, rep.processed, rep.shown, rep.late_frames, rep.max_lag_ms
+    );
+    assert_eq!(rep.produced, n as u64);
+    assert_eq!(rep.processed, n as u64);
+    assert_eq!(rep.telemetry_rows, n as u64);
+    assert_eq!(rep.frames_dropped(), 0);
+    let idx: Vec<u64> = rep.rows.iter().map(|r| r.frame).collect();
+    assert_eq!(
+        idx,
+        (0..n as u64).collect::<Vec<_>>(),
+        "every frame, in order"
+    );
+    assert!(rep.shown >= 1 && rep.shown <= rep.processed);
+    // The loop closes on the 1 ms frames too.
+    assert!(
+        rep.rows
+            .iter()
+            .any(|r| r.state == "aligning" || r.state == "holding"),
+        "never aligned"
+    );
+}
+
+#[test]
+fn cycled_frames_are_renumbered_and_the_display_may_skip() {
+    let scene = Scene::preset("single").unwrap();
+    let mut sim = Simulator::new(scene, 5).unwrap();
+    let frames: Vec<Frame> = (0..6)
+        .map(|i| {
+            let mut f = sim.step();
+            // Tag each source frame so the telemetry shows which it was.
+            f.meta.fiber = Some(Point::new(i as f64, 0.0));
+            f
+        })
+        .collect();
+    let n = 40;
+    let rep = run(
+        Source::Cycle {
+            frames,
+            repeat_from: 2,
+            period: 0.01,
+        },
+        RuntimeConfig {
+            frames: n,
+            capacity: 1,
+            lockstep: false,
+            script: Script {
+                select_at: u64::MAX,
+                confirm_at: u64::MAX,
+                ..Script::default()
+            },
+            ..RuntimeConfig::default()
+        },
+    );
+    assert_eq!(rep.processed, n as u64);
+    assert_eq!(rep.rows.len(), n);
+    for (k, r) in rep.rows.iter().enumerate() {
+        assert_eq!(r.frame, k as u64);
+        assert!((r.t - k as f64 * 0.01).abs() < 1e-12);
+    }
+    // 0 1 2 3 4 5, then 2 3 4 5 over and over.
+    let which: Vec<f64> = rep.rows.iter().map(|r| r.true_fiber_x).collect();
+    let expected: Vec<f64> = (0..n)
+        .map(|k| if k < 6 { k } else { 2 + (k - 6) % 4 } as f64)
+        .collect();
+    assert_eq!(which, expected);
+    assert!(rep.shown <= rep.processed);
+}
+
+#[test]
+fn bad_settings_are_refused_with_the_field_named() {
+    let scene = Scene::preset("single").unwrap();
+    let err = rt().block_on(async {
+        let sim = Simulator::new(scene, 1).unwrap();
+        Runtime::start(
+            Source::Simulator(Box::new(sim)),
+            RuntimeConfig {
+                paced_hz: Some(-5.0),
+                ..RuntimeConfig::default()
+            },
+        )
+        .await
+        .err()
+        .unwrap()
+    });
+    assert!(err.to_string().contains("paced_hz"), "{err}");
+    let err = rt().block_on(async {
+        Runtime::start(
+            Source::Cycle {
+                frames: Vec::new(),
+                repeat_from: 0,
+                period: 0.05,
+            },
+            RuntimeConfig::default(),
+        )
+        .await
+        .err()
+        .unwrap()
+    });
+    assert!(err.to_string().contains("cycle"), "{err}");
+}
