@@ -654,3 +654,68 @@ fn headless_over_tcp_reaches_holding_like_in_process() {
     assert!((r.true_fiber_x - last.x).abs() < 5.0 && (r.true_fiber_y - last.y).abs() < 5.0);
     assert!(r.true_fiber_x != 110.0, "the fiber moved");
 }
+
+// ---- the stage server as its own process ----
+
+fn spawn_server(listen: &str, start: Option<Point>) -> (std::process::Child, std::net::SocketAddr) {
+    use std::io::BufRead;
+    let mut cmd = std::process::Command::new(env!("CARGO_BIN_EXE_smfcouple"));
+    cmd.args(["stage-server", "--listen", listen, "--clock", "client"]);
+    if let Some(p) = start {
+        cmd.args(["--start", &format!("{},{}", p.x, p.y)]);
+    }
+    let mut child = cmd
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let mut line = String::new();
+    std::io::BufReader::new(child.stdout.take().unwrap())
+        .read_line(&mut line)
+        .unwrap();
+    let addr = line.trim().rsplit(' ').next().unwrap().parse().unwrap();
+    (child, addr)
+}
+
+#[test]
+fn stage_server_process_is_killed_and_restarted_on_its_port() {
+    let (mut a, addr) = spawn_server("127.0.0.1:0", None);
+    rt().block_on(async {
+        let mut st = TcpStage::new(&format!("tcp://{addr}"), LinkTimeouts::default()).unwrap();
+        assert_eq!(st.connect().await.unwrap(), Point::new(110.0, 140.0));
+        st.set_velocity(Point::new(10.0, 0.0)).await.unwrap();
+        // Client clock: 10 px/s for 1 s of frame time.
+        let p = st.position(1.0).await.unwrap();
+        assert!(
+            (p.x - 120.0).abs() < 1e-9 && (p.y - 140.0).abs() < 1e-9,
+            "{p:?}"
+        );
+        a.kill().unwrap();
+        a.wait().unwrap();
+        assert!(st.heartbeat().await.is_err(), "a killed server is an error");
+        assert!(st.connect().await.is_err());
+        let (mut b, again) = spawn_server(&addr.to_string(), Some(p));
+        assert_eq!(again, addr, "same port");
+        assert_eq!(
+            st.connect().await.unwrap(),
+            p,
+            "restarted where it was left"
+        );
+        b.kill().unwrap();
+        b.wait().unwrap();
+    });
+}
+
+#[test]
+fn stage_server_refuses_a_network_address_without_the_flag() {
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_smfcouple"))
+        .args(["stage-server", "--listen", "0.0.0.0:0"])
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("--allow-remote") && err.contains("0.0.0.0"),
+        "{err}"
+    );
+}

@@ -1,12 +1,16 @@
-//! The runtime's `bench` keys: the pipeline latency at 1 kHz in process,
-//! and the round trip of one request to `stage-server` over loopback.
+//! The runtime's `bench` keys: the pipeline latency at 1 kHz in process
+//! (frame produced → stage command issued), and the round trip of one
+//! request to `stage-server` over loopback.
 
 use super::server::{ServerConfig, ServerHandle};
 use super::stage::{LinkTimeouts, Stage, TcpStage};
-use super::{Runtime, RuntimeConfig, Source, StageLink, spawn_counting_display};
-use crate::core::closed_loop::Script;
+use super::{RunReport, Runtime, RuntimeConfig, Source, StageLink, spawn_counting_display};
+use crate::core::acquire::AcquireConfig;
+use crate::core::closed_loop::{ClosedLoop, Script};
+use crate::core::frame::Frame;
 use crate::core::sim::scene::Scene;
 use crate::core::sim::simulator::Simulator;
+use std::collections::HashMap;
 use std::time::{Duration, Instant};
 
 fn runtime() -> anyhow::Result<tokio::runtime::Runtime> {
@@ -25,57 +29,117 @@ fn percentile(mut v: Vec<f64>, q: f64) -> f64 {
     v[i.min(v.len() - 1)]
 }
 
-/// Frame produced → stage command issued, p99 and median in ms, over the
-/// closed-loop frames of an in-process run with the simulated camera paced
-/// at 1 kHz (`frames` frames; the first `warmup` are not counted).
-pub fn pipeline_latency_ms(frames: usize, warmup: u64) -> anyhow::Result<(f64, f64)> {
-    let rt = runtime()?;
-    rt.block_on(async {
-        let mut scene =
-            Scene::preset("single").ok_or_else(|| anyhow::anyhow!("no single preset"))?;
-        // A 1 kHz camera: 1 ms frames.
-        scene.frame_period = 1e-3;
-        let sim = Simulator::new(scene, 3)?;
-        let cfg = RuntimeConfig {
-            frames,
-            paced_hz: Some(1000.0),
-            lockstep: false,
-            keep_rows: false,
-            script: Script::default(),
-            stage: StageLink::InProcess,
-            ..RuntimeConfig::default()
-        };
-        let run = Runtime::start(Source::Simulator(Box::new(sim)), cfg).await?;
-        let shown = spawn_counting_display(&run);
-        let rep = run.finish().await?;
-        shown.abort();
-        let lat: Vec<f64> = rep
-            .latencies_ms
-            .iter()
-            .filter(|(k, _)| *k >= warmup)
-            .map(|(_, ms)| *ms)
-            .collect();
-        tracing::info!(
-            "pipeline latency over {} commands; {} late frames, max lag {:.2} ms",
-            lat.len(),
-            rep.late_frames,
-            rep.max_lag_ms
-        );
-        Ok((percentile(lat.clone(), 0.99), percentile(lat, 0.5)))
-    })
+/// Latency figures of one run, ms.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Latency {
+    pub p50: f64,
+    pub p99: f64,
+    /// Latency minus the core's own time on that frame: what the runtime
+    /// (channels, scheduling, queueing) adds.
+    pub overhead_p50: f64,
+    pub overhead_p99: f64,
+    /// The core's time per frame (`Acquisition::frame`).
+    pub core_p50: f64,
+    pub core_p99: f64,
+    pub commands: usize,
+    pub late_frames: u64,
+    pub frames_dropped: u64,
 }
 
-/// `pipeline_latency_p99_ms` of `bench`: 3000 frames at 1 kHz, the first
-/// 1000 (detection, identification, the first approach) left out.
+fn latency_of(rep: &RunReport, warmup: u64) -> Latency {
+    let core: HashMap<u64, f64> = rep.core_ms.iter().copied().collect();
+    let lat: Vec<(u64, f64)> = rep
+        .latencies_ms
+        .iter()
+        .copied()
+        .filter(|(k, _)| *k >= warmup)
+        .collect();
+    let ms: Vec<f64> = lat.iter().map(|(_, m)| *m).collect();
+    let over: Vec<f64> = lat
+        .iter()
+        .map(|(k, m)| m - core.get(k).copied().unwrap_or(0.0))
+        .collect();
+    let core_ms: Vec<f64> = rep
+        .core_ms
+        .iter()
+        .filter(|(k, _)| *k >= warmup)
+        .map(|(_, m)| *m)
+        .collect();
+    Latency {
+        p50: percentile(ms.clone(), 0.5),
+        p99: percentile(ms, 0.99),
+        overhead_p50: percentile(over.clone(), 0.5),
+        overhead_p99: percentile(over, 0.99),
+        core_p50: percentile(core_ms.clone(), 0.5),
+        core_p99: percentile(core_ms, 0.99),
+        commands: lat.len(),
+        late_frames: rep.late_frames,
+        frames_dropped: rep.frames_dropped(),
+    }
+}
+
+async fn run_paced(source: Source, frames: usize) -> anyhow::Result<RunReport> {
+    let cfg = RuntimeConfig {
+        frames,
+        paced_hz: Some(1000.0),
+        lockstep: false,
+        keep_rows: false,
+        script: Script::default(),
+        stage: StageLink::InProcess,
+        ..RuntimeConfig::default()
+    };
+    let run = Runtime::start(source, cfg).await?;
+    let shown = spawn_counting_display(&run);
+    let rep = run.finish().await?;
+    shown.abort();
+    Ok(rep)
+}
+
+/// The simulator itself paced at 1 kHz with 1 ms frames, in-process stage,
+/// `frames` frames, the first `warmup` not counted.
+pub fn pipeline_latency_sim(frames: usize, warmup: u64) -> anyhow::Result<Latency> {
+    let mut scene = Scene::preset("single").ok_or_else(|| anyhow::anyhow!("no single preset"))?;
+    // A 1 kHz camera: 1 ms frames.
+    scene.frame_period = 1e-3;
+    let sim = Simulator::new(scene, 3)?;
+    let rep = runtime()?.block_on(run_paced(Source::Simulator(Box::new(sim)), frames))?;
+    Ok(latency_of(&rep, warmup))
+}
+
+/// Pre-rendered frames cycled at 1 kHz (the source costs a copy, not a
+/// simulation): a closed-loop recording of the default scene (200 frames,
+/// star fields dropped) played once, then its holding part (frames
+/// 100–199) over and over. The stage is an in-process `StageModel`.
+pub fn pipeline_latency_cycled(frames: usize, warmup: u64) -> anyhow::Result<Latency> {
+    let scene = Scene::preset("single").ok_or_else(|| anyhow::anyhow!("no single preset"))?;
+    let period = scene.frame_period;
+    let mut cl = ClosedLoop::new(scene, 3, AcquireConfig::default(), Script::default())?;
+    let recording: Vec<Frame> = (0..200)
+        .map(|_| {
+            let (mut f, _) = cl.step();
+            f.fields.clear();
+            f
+        })
+        .collect();
+    let source = Source::Cycle {
+        frames: recording,
+        repeat_from: 100,
+        period,
+    };
+    let rep = runtime()?.block_on(run_paced(source, frames))?;
+    Ok(latency_of(&rep, warmup))
+}
+
+/// `pipeline_latency_p99_ms` of `bench`: pre-rendered frames cycled at
+/// 1 kHz through the whole runtime (3000 frames, the first 500 left out).
 pub fn pipeline_latency_p99_ms() -> anyhow::Result<f64> {
-    Ok(pipeline_latency_ms(3000, 1000)?.0)
+    Ok(pipeline_latency_cycled(3000, 500)?.p99)
 }
 
-/// Median round trip of `position` requests to a stage server over
-/// loopback TCP, ms (`n` requests after a warm-up).
-pub fn stage_roundtrip_ms_n(n: usize) -> anyhow::Result<f64> {
-    let rt = runtime()?;
-    rt.block_on(async {
+/// Round trip of `position` requests to a stage server over loopback TCP,
+/// ms: (median, p99) over `n` requests after a warm-up.
+pub fn stage_roundtrip(n: usize) -> anyhow::Result<(f64, f64)> {
+    runtime()?.block_on(async {
         let server = ServerHandle::bind("127.0.0.1:0", ServerConfig::default()).await?;
         let mut st = TcpStage::new(
             &server.addr().to_string(),
@@ -96,11 +160,11 @@ pub fn stage_roundtrip_ms_n(n: usize) -> anyhow::Result<f64> {
         }
         drop(st);
         server.kill().await;
-        Ok(percentile(t, 0.5))
+        Ok((percentile(t.clone(), 0.5), percentile(t, 0.99)))
     })
 }
 
 /// `stage_roundtrip_ms` of `bench`: median over 2000 requests.
 pub fn stage_roundtrip_ms() -> anyhow::Result<f64> {
-    stage_roundtrip_ms_n(2000)
+    Ok(stage_roundtrip(2000)?.0)
 }

@@ -202,6 +202,9 @@ pub struct RunReport {
     /// Frame produced → stage command issued, ms, one per velocity or stop
     /// command of a frame: (frame index, ms).
     pub latencies_ms: Vec<(u64, f64)>,
+    /// Time the core spent in `Acquisition::frame` (and the script), ms:
+    /// (frame index, ms). Latency minus this is the runtime's own share.
+    pub core_ms: Vec<(u64, f64)>,
     /// Times the stage link went down.
     pub link_downs: u64,
     /// Velocity commands issued after each link-down, until it came back:
@@ -259,6 +262,7 @@ struct StageReport {
 
 struct CoreReport {
     messages: Vec<Logged>,
+    core_ms: Vec<(u64, f64)>,
     final_phase: Phase,
 }
 
@@ -426,6 +430,7 @@ impl Runtime {
                 late_frames: src.late,
                 max_lag_ms: src.max_lag_ms,
                 latencies_ms: stage.latencies_ms,
+                core_ms: core.core_ms,
                 link_downs: stage.link_downs,
                 commands_while_down: stage.commands_while_down,
             })
@@ -585,6 +590,7 @@ async fn core_loop(
     counters: Arc<Counters>,
 ) -> CoreReport {
     let mut messages = Vec::new();
+    let mut core_ms = Vec::new();
     let mut last_frame = 0u64;
     let mut cmd_open = true;
     loop {
@@ -605,6 +611,7 @@ async fn core_loop(
                 let Some(Timed { frame, at }) = timed else { break };
                 let k = frame.meta.index;
                 last_frame = k;
+                let t0 = Instant::now();
                 let mut fx = acq.frame(&frame);
                 if k == script.select_at {
                     fx.extend(acq.command(Command::SelectAuto(script.select)));
@@ -612,6 +619,7 @@ async fn core_loop(
                 if k == script.confirm_at {
                     fx.extend(acq.command(Command::Confirm));
                 }
+                core_ms.push((k, t0.elapsed().as_secs_f64() * 1e3));
                 let refs = route(&fx, Some(at), &stage_tx, k, &mut messages).await;
                 if lockstep || refs.is_some() {
                     let _ = plant_tx.send(PlantUpdate { refs });
@@ -631,6 +639,7 @@ async fn core_loop(
     }
     CoreReport {
         messages,
+        core_ms,
         final_phase: acq.phase().clone(),
     }
 }
