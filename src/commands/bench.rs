@@ -148,17 +148,24 @@ pub fn measure(only: Option<&str>, scale: f64) -> anyhow::Result<BTreeMap<String
         });
         out.insert("contamination_s".into(), ms / 1e3);
     }
-    if want("pipeline_latency_p99_ms") {
-        out.insert(
-            "pipeline_latency_p99_ms".into(),
-            crate::runtime::bench::pipeline_latency_p99_ms()?,
-        );
+    // The runtime at 1 kHz: one run gives the median, the p99 and the
+    // runtime's own share (latency minus the core's time on the frame).
+    if want("pipeline_latency_p99_ms") || want("pipeline_latency_median_ms") {
+        let l = crate::runtime::bench::pipeline_latency_cycled(3000, 500)?;
+        out.insert("pipeline_latency_p99_ms".into(), l.p99);
+        out.insert("pipeline_latency_median_ms".into(), l.p50);
+        out.insert("pipeline_latency_overhead_median_ms".into(), l.overhead_p50);
+        out.insert("pipeline_latency_overhead_p99_ms".into(), l.overhead_p99);
     }
-    if want("stage_roundtrip_ms") {
-        out.insert(
-            "stage_roundtrip_ms".into(),
-            crate::runtime::bench::stage_roundtrip_ms()?,
-        );
+    if want("pipeline_latency_sim_p99_ms") {
+        let l = crate::runtime::bench::pipeline_latency_sim(3000, 1000)?;
+        out.insert("pipeline_latency_sim_p99_ms".into(), l.p99);
+        out.insert("pipeline_latency_sim_median_ms".into(), l.p50);
+    }
+    if want("stage_roundtrip_ms") || want("stage_roundtrip_p99_ms") {
+        let (median, p99) = crate::runtime::bench::stage_roundtrip(2000)?;
+        out.insert("stage_roundtrip_ms".into(), median);
+        out.insert("stage_roundtrip_p99_ms".into(), p99);
     }
     Ok(out)
 }

@@ -340,17 +340,15 @@ impl TcpStage {
         }
     }
 
-    fn unexpected(&self, op: &str, r: &Reply) -> StageError {
-        self.conn_drop_note();
+    /// A reply of the wrong kind: the two sides disagree about the
+    /// conversation, so the connection is dropped.
+    fn unexpected(&mut self, op: &str, r: &Reply) -> StageError {
+        self.conn = None;
         StageError::Protocol {
             addr: self.addr.clone(),
             op: op.to_string(),
-            detail: format!("{r:?}"),
+            detail: format!("reply of the wrong kind: {r:?}"),
         }
-    }
-
-    fn conn_drop_note(&self) {
-        tracing::warn!("stage link {}: unexpected reply", self.addr);
     }
 
     /// Move to `p` (refused here when outside the announced travel range).
@@ -440,10 +438,7 @@ impl Stage for TcpStage {
                 self.last = Some(p);
                 Ok(p)
             }
-            r => {
-                self.conn = None;
-                Err(self.unexpected("hello", &r))
-            }
+            r => Err(self.unexpected("hello", &r)),
         }
     }
 
