@@ -9,3 +9,4 @@ pub mod headless;
 pub mod report;
 pub mod run;
 pub mod simulate;
+pub mod stage_server;
