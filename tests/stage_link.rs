@@ -719,3 +719,62 @@ fn stage_server_refuses_a_network_address_without_the_flag() {
         "{err}"
     );
 }
+
+#[test]
+fn a_server_that_comes_up_late_is_waited_for_in_the_safe_state() {
+    let rep = rt().block_on(async {
+        // A free port with nothing on it yet.
+        let addr = std::net::TcpListener::bind("127.0.0.1:0")
+            .unwrap()
+            .local_addr()
+            .unwrap();
+        let scene = Scene::preset("single").unwrap();
+        let cfg = ServerConfig {
+            stage: scene.stage.clone(),
+            start: scene.fiber_start,
+            ..client_clock()
+        };
+        let sim = Simulator::new(scene, 1).unwrap();
+        let run = Runtime::start(
+            Source::Simulator(Box::new(sim)),
+            RuntimeConfig {
+                frames: 400,
+                paced_hz: Some(HZ),
+                stage: StageLink::Tcp {
+                    addr: addr.to_string(),
+                    timeouts: fast_link(),
+                },
+                ..RuntimeConfig::default()
+            },
+        )
+        .await
+        .unwrap();
+        let mut view = run.display.clone();
+        // The references get identified without a stage; the loop then
+        // waits, safe, for the link.
+        loop {
+            view.changed().await.unwrap();
+            let v = view.borrow_and_update().clone().unwrap();
+            if let Phase::Safe(why) = &v.snapshot.phase {
+                assert!(why.starts_with("stage link down"), "{why}");
+                break;
+            }
+            assert!(
+                !matches!(v.snapshot.phase, Phase::Aligning | Phase::Holding),
+                "closed the loop without a stage"
+            );
+        }
+        let server = ServerHandle::bind(&addr.to_string(), cfg).await.unwrap();
+        let rep = run.finish().await.unwrap();
+        server.kill().await;
+        rep
+    });
+    assert_eq!(rep.commands_while_down, 0);
+    assert_eq!(rep.frames_dropped(), 0);
+    assert!(
+        rep.messages
+            .iter()
+            .any(|m| m.text.contains("stage link restored"))
+    );
+    assert_eq!(rep.rows.last().unwrap().state, "holding");
+}

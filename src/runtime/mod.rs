@@ -591,6 +591,7 @@ async fn core_loop(
 ) -> CoreReport {
     let mut messages = Vec::new();
     let mut core_ms = Vec::new();
+    let mut link_down: Option<String> = None;
     let mut last_frame = 0u64;
     let mut cmd_open = true;
     loop {
@@ -601,6 +602,11 @@ async fn core_loop(
                     cmd_open = false;
                     continue;
                 };
+                match &cmd {
+                    Command::StageLinkDown(why) => link_down = Some(why.clone()),
+                    Command::StageLinkUp => link_down = None,
+                    _ => {}
+                }
                 let fx = acq.command(cmd);
                 let refs = route(&fx, None, &stage_tx, last_frame, &mut messages).await;
                 if refs.is_some() {
@@ -618,6 +624,14 @@ async fn core_loop(
                 }
                 if k == script.confirm_at {
                     fx.extend(acq.command(Command::Confirm));
+                }
+                // A link lost before the loop closed: when the loop closes,
+                // tell the core again so it goes safe and says why rather
+                // than aligning without moving.
+                if let Some(why) = &link_down
+                    && matches!(acq.phase(), Phase::Identified | Phase::Aligning | Phase::Holding)
+                {
+                    fx.extend(acq.command(Command::StageLinkDown(why.clone())));
                 }
                 core_ms.push((k, t0.elapsed().as_secs_f64() * 1e3));
                 let refs = route(&fx, Some(at), &stage_tx, k, &mut messages).await;
