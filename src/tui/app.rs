@@ -59,6 +59,9 @@ pub struct App {
     /// and where it was, so the highlight follows it when the list reorders.
     pub highlight: usize,
     highlight_at: Option<Point>,
+    /// The highlight rides on the selected target until the operator moves
+    /// it (so a second Enter always confirms what was selected).
+    highlight_on_target: bool,
     /// `None`: fit the whole image.
     pub view: Option<Viewport>,
     pub mode: RenderMode,
@@ -107,6 +110,7 @@ impl App {
             mfd: 9.0,
             highlight: 0,
             highlight_at: None,
+            highlight_on_target: false,
             view: None,
             mode,
             stretch: Self::default_stretch(),
@@ -193,6 +197,15 @@ impl App {
             self.highlight = 0;
             return;
         }
+        if self.highlight_on_target
+            && s.phase == Phase::TargetSelected
+            && let Some(k) = s.selected
+            && k < n
+        {
+            self.highlight = k;
+            self.highlight_at = Some(s.candidates[k].centroid);
+            return;
+        }
         if let Some(p) = self.highlight_at {
             let best = s
                 .candidates
@@ -210,6 +223,7 @@ impl App {
     }
 
     fn set_highlight(&mut self, k: usize) {
+        self.highlight_on_target = false;
         self.highlight = k;
         self.highlight_at = self
             .snapshot
@@ -272,6 +286,7 @@ impl App {
                 } else if phase == Phase::TargetSelected && selected == Some(self.highlight) {
                     cmd(Command::Confirm)
                 } else {
+                    self.highlight_on_target = true;
                     cmd(Command::Select(self.highlight))
                 }
             }
@@ -400,6 +415,7 @@ impl App {
         match hit {
             Some((k, _, _)) => {
                 self.set_highlight(k);
+                self.highlight_on_target = true;
                 vec![Request::Command(Command::Select(k))]
             }
             None => Vec::new(),
