@@ -1,12 +1,22 @@
 //! `headless`: the whole acquisition with the simulator in the loop and no
 //! terminal: a scripted operator selects and confirms, the summary is
-//! printed and every frame's telemetry can be written.
+//! printed and every frame's telemetry can be written. With `--fits` the
+//! same sequence runs over recorded frames instead (an archive: a file, a
+//! cube, a directory or a glob); frames that cannot be read are reported
+//! under `problems` and the run goes on. `--record` writes every frame and
+//! the telemetry, to be replayed later.
 
+use crate::commands::simulate::scene_keys;
 use crate::core::acquire::{AcquireConfig, AutoSelect, TargetPoint};
 use crate::core::closed_loop::{ClosedLoop, Script};
+use crate::core::replay::ReplayLoop;
 use crate::core::sim::scene::{Scene, TipTilt};
-use crate::core::telemetry::{Summary, summarize};
+use crate::core::telemetry::{Summary, TelemetryRow, summarize};
+use crate::io::archive::Archive;
+use crate::io::fits::{HeaderKey, KeyValue, PixelType, WriteOptions, read_frame_keys};
+use crate::io::record::Recorder;
 use crate::io::telemetry::TelemetryWriter;
+use serde::{Deserialize, Serialize};
 use std::path::PathBuf;
 
 #[derive(clap::Args, Debug)]
@@ -41,6 +51,65 @@ pub struct Args {
     /// Print the summary as one JSON object.
     #[arg(long)]
     pub json: bool,
+    /// Run over recorded frames (a FITS file, cube, multi-extension file,
+    /// directory or glob) instead of the simulator; --scene then only
+    /// gives the configuration the recording's own keys do not.
+    #[arg(long, value_name = "PATH")]
+    pub fits: Option<String>,
+    /// Record every frame (FITS, with keys) and the telemetry CSV here.
+    #[arg(long, value_name = "DIR")]
+    pub record: Option<PathBuf>,
+    /// Pixel type of recorded frames.
+    #[arg(long, value_enum, default_value_t = crate::commands::simulate::Dtype::F32)]
+    pub record_dtype: crate::commands::simulate::Dtype,
+    /// Tile-compress recorded frames (lossless: Rice for u16, GZIP for f32).
+    #[arg(long)]
+    pub record_compress: bool,
+    /// Leave the stars' complex fields out of recorded frames (smaller;
+    /// no coupling figures on replay).
+    #[arg(long)]
+    pub record_no_fields: bool,
+}
+
+impl Default for Args {
+    fn default() -> Self {
+        Self {
+            scene: "single".into(),
+            seed: 1,
+            frames: 200,
+            select: AutoSelect::Brightest,
+            select_at: 10,
+            confirm_at: 30,
+            target: Target::Centroid,
+            tip_tilt: None,
+            telemetry: None,
+            json: false,
+            fits: None,
+            record: None,
+            record_dtype: crate::commands::simulate::Dtype::F32,
+            record_compress: false,
+            record_no_fields: false,
+        }
+    }
+}
+
+/// The summary printed by `--json`: the run's [`Summary`] and the
+/// problems met on the way (frames that could not be read), the same keys
+/// for a simulator run and a replay.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct RunSummary {
+    #[serde(flatten)]
+    pub summary: Summary,
+    pub problems: Vec<String>,
+}
+
+/// What a headless run produced.
+#[derive(Clone, Debug)]
+pub struct Outcome {
+    pub rows: Vec<TelemetryRow>,
+    pub summary: RunSummary,
+    /// Final phase, and its reason when failed or safe.
+    pub reason: Option<String>,
 }
 
 #[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
@@ -53,6 +122,59 @@ fn parse_select(s: &str) -> Result<AutoSelect, String> {
     s.parse()
 }
 
+fn config(a: &Args) -> AcquireConfig {
+    AcquireConfig {
+        target_point: match a.target {
+            Target::Centroid => TargetPoint::Centroid,
+            Target::Matched => TargetPoint::Matched,
+        },
+        ..AcquireConfig::default()
+    }
+}
+
+fn script(a: &Args) -> Script {
+    Script {
+        select_at: a.select_at,
+        select: a.select,
+        confirm_at: a.confirm_at,
+    }
+}
+
+/// The sequence's configuration for replaying a recording: as the closed
+/// loop sets it up for `scene` (frame period, stage speed limit), with the
+/// recording's own FRPERIOD and VMAX keys taking precedence.
+pub fn replay_config(mut cfg: AcquireConfig, scene: &Scene, keys: &[HeaderKey]) -> AcquireConfig {
+    let key = |name: &str| {
+        keys.iter()
+            .find(|k| k.name == name)
+            .and_then(|k| match k.value {
+                KeyValue::F64(v) if v.is_finite() && v > 0.0 => Some(v),
+                KeyValue::I64(v) if v > 0 => Some(v as f64),
+                _ => None,
+            })
+    };
+    cfg.frame_period = key("FRPERIOD").unwrap_or(scene.frame_period);
+    let vmax = key("VMAX").unwrap_or(scene.stage.max_speed);
+    cfg.pi.max_speed = cfg.pi.max_speed.min(vmax);
+    cfg
+}
+
+/// The replay loop for an archive: the configuration from the first
+/// readable file's keys (see [`replay_config`]).
+pub fn build_replay(
+    archive: &Archive,
+    scene: &Scene,
+    cfg: AcquireConfig,
+    script: Script,
+) -> anyhow::Result<ReplayLoop> {
+    let keys = archive
+        .entries()
+        .first()
+        .and_then(|e| read_frame_keys(&e.file).ok())
+        .unwrap_or_default();
+    Ok(ReplayLoop::new(replay_config(cfg, scene, &keys), script)?)
+}
+
 /// Build the closed loop the arguments describe.
 pub fn build(a: &Args) -> anyhow::Result<ClosedLoop> {
     let mut scene = Scene::load(&a.scene)?;
@@ -63,49 +185,123 @@ pub fn build(a: &Args) -> anyhow::Result<ClosedLoop> {
         );
         scene.tip_tilt = (g > 0.0).then_some(TipTilt { gain: g });
     }
-    let cfg = AcquireConfig {
-        target_point: match a.target {
-            Target::Centroid => TargetPoint::Centroid,
-            Target::Matched => TargetPoint::Matched,
-        },
-        ..AcquireConfig::default()
-    };
-    let script = Script {
-        select_at: a.select_at,
-        select: a.select,
-        confirm_at: a.confirm_at,
-    };
-    Ok(ClosedLoop::new(scene, a.seed, cfg, script)?)
+    Ok(ClosedLoop::new(scene, a.seed, config(a), script(a))?)
 }
 
-pub fn run(a: &Args) -> anyhow::Result<()> {
-    let mut cl = build(a)?;
+/// The recorder `--record` asks for, with the scene's keys.
+fn recorder(a: &Args, scene: Option<&Scene>) -> anyhow::Result<Option<Recorder>> {
+    let Some(dir) = &a.record else {
+        return Ok(None);
+    };
+    let opts = WriteOptions {
+        dtype: match a.record_dtype {
+            crate::commands::simulate::Dtype::F32 => PixelType::F32,
+            crate::commands::simulate::Dtype::U16 => PixelType::U16,
+        },
+        compress: a.record_compress,
+        extra_keys: scene.map(scene_keys).unwrap_or_default(),
+    };
+    let mut r = Recorder::create(dir, opts)?;
+    r.fields = !a.record_no_fields;
+    Ok(Some(r))
+}
+
+/// Runs the headless sequence (simulator or `--fits` archive) and returns
+/// its telemetry and summary; writes telemetry and the recording as asked.
+pub fn execute(a: &Args) -> anyhow::Result<Outcome> {
     let mut writer = a
         .telemetry
         .as_ref()
         .map(TelemetryWriter::create)
         .transpose()?;
-    let mut rows = Vec::with_capacity(a.frames);
-    for _ in 0..a.frames {
-        let (_, row) = cl.step();
-        if let Some(w) = writer.as_mut() {
-            w.write(&row)?;
+    let mut rows = Vec::new();
+    let mut problems = Vec::new();
+    let mut dropped = 0;
+    let reason;
+    if let Some(path) = &a.fits {
+        let scene = Scene::load(&a.scene)?;
+        let mut archive = Archive::open(path)?;
+        problems.extend(archive.problems().iter().cloned());
+        let mut rl = build_replay(&archive, &scene, config(a), script(a))?;
+        // A recording of a recording keeps the keys of its frames' scene.
+        let mut rec = recorder(a, None)?;
+        for k in 0..archive.len() {
+            match archive.read(k) {
+                Ok(frame) => {
+                    let row = rl.step(&frame);
+                    if let Some(w) = writer.as_mut() {
+                        w.write(&row)?;
+                    }
+                    if let Some(r) = rec.as_mut() {
+                        r.record(&frame, &row)?;
+                    }
+                    rows.push(row);
+                }
+                Err(e) => {
+                    problems.push(e.to_string());
+                    dropped += 1;
+                    rl.skip();
+                }
+            }
         }
-        rows.push(row);
+        if let Some(r) = rec {
+            r.finish()?;
+        }
+        reason = phase_reason(rl.acq.phase());
+    } else {
+        let mut cl = build(a)?;
+        let mut rec = recorder(a, Some(cl.sim.scene()))?;
+        rows.reserve(a.frames);
+        for _ in 0..a.frames {
+            let (frame, row) = cl.step();
+            if let Some(w) = writer.as_mut() {
+                w.write(&row)?;
+            }
+            if let Some(r) = rec.as_mut() {
+                r.record(&frame, &row)?;
+            }
+            rows.push(row);
+        }
+        if let Some(r) = rec {
+            r.finish()?;
+        }
+        reason = phase_reason(cl.acq.phase());
     }
     if let Some(w) = writer {
         w.finish()?;
     }
-    let summary = summarize(&rows, 0);
+    let summary = RunSummary {
+        summary: summarize(&rows, dropped),
+        problems,
+    };
+    Ok(Outcome {
+        rows,
+        summary,
+        reason,
+    })
+}
+
+fn phase_reason(p: &crate::core::acquire::Phase) -> Option<String> {
+    match p {
+        crate::core::acquire::Phase::Failed(why) | crate::core::acquire::Phase::Safe(why) => {
+            Some(why.clone())
+        }
+        _ => None,
+    }
+}
+
+pub fn run(a: &Args) -> anyhow::Result<()> {
+    let out = execute(a)?;
     if a.json {
-        println!("{}", serde_json::to_string(&summary)?);
+        println!("{}", serde_json::to_string(&out.summary)?);
     } else {
-        print_summary(&summary, &cl);
+        print_summary(&out.summary, out.reason.as_deref());
     }
     Ok(())
 }
 
-fn print_summary(s: &Summary, cl: &ClosedLoop) {
+fn print_summary(rs: &RunSummary, reason: Option<&str>) {
+    let s = &rs.summary;
     let opt = |v: Option<u64>| v.map_or("never".to_string(), |k| format!("frame {k}"));
     println!("frames processed          {}", s.frames);
     println!("references identified     {}", opt(s.identified_at_frame));
@@ -121,10 +317,11 @@ fn print_summary(s: &Summary, cl: &ClosedLoop) {
     println!("R (10-frame mean), last 50 {:.3}", s.r_mean_last50);
     println!("eta, last 50              {:.3}", s.eta_mean_last50);
     println!("final state               {}", s.final_state);
-    if let crate::core::acquire::Phase::Failed(why) | crate::core::acquire::Phase::Safe(why) =
-        cl.acq.phase()
-    {
+    if let Some(why) = reason {
         println!("reason                    {why}");
     }
     println!("frames dropped            {}", s.frames_dropped);
+    for p in &rs.problems {
+        println!("problem                   {p}");
+    }
 }

@@ -13,5 +13,6 @@ pub mod detect;
 pub mod frame;
 pub mod identify;
 pub mod matched;
+pub mod replay;
 pub mod sim;
 pub mod telemetry;

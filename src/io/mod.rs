@@ -2,7 +2,10 @@
 //! 1-based FITS and ds9 coordinates are converted to the core's 0-based
 //! ones here.
 
+pub mod archive;
 pub mod fits;
 pub mod plot;
+pub mod record;
 pub mod regions;
 pub mod telemetry;
+pub mod watch;
