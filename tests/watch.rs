@@ -1,0 +1,109 @@
+//! Watch mode: frames written one by one into a directory while the
+//! watcher polls it, each first written partially, are all picked up, in
+//! order, none read half.
+
+use ndarray::Array2;
+use smfcouple::core::frame::{Frame, FrameMeta};
+use smfcouple::io::fits::{WriteOptions, write_frame};
+use smfcouple::io::watch::{Arrival, Watcher};
+use std::io::Write;
+use std::sync::mpsc;
+use std::time::{Duration, Instant};
+
+const N: usize = 8;
+
+/// Frame `k`: every pixel a known function of k, x and y.
+fn frame(k: usize) -> Frame {
+    let image = Array2::from_shape_fn((40, 48), |(y, x)| (1000 * k + 10 * x + y) as f32);
+    Frame {
+        meta: FrameMeta {
+            index: k as u64,
+            t: 0.05 * k as f64,
+            exptime: 0.05,
+            ..FrameMeta::default()
+        },
+        image,
+        fields: Vec::new(),
+    }
+}
+
+#[test]
+fn frames_written_while_watching_all_arrive_whole() {
+    let cam = tempfile::tempdir().unwrap();
+    let staging = tempfile::tempdir().unwrap();
+    let dir = cam.path().to_path_buf();
+    let mut watcher = Watcher::new(&dir).unwrap();
+    let (polled_tx, polled_rx) = mpsc::channel::<()>();
+
+    // The "camera": for each frame, write the first part of the file,
+    // wait for the watcher to look at it twice, then the rest.
+    let writer = std::thread::spawn(move || {
+        for k in 0..N {
+            let full_path = staging.path().join("f.fits");
+            write_frame(&full_path, &frame(k), &WriteOptions::default()).unwrap();
+            let bytes = std::fs::read(&full_path).unwrap();
+            let target = dir.join(format!("cam_{k:03}.fits"));
+            let mut f = std::fs::File::create(&target).unwrap();
+            // Header and part of the data.
+            f.write_all(&bytes[..2880 + 3000]).unwrap();
+            f.flush().unwrap();
+            // Two polls see it at this size: stable, yet cut short.
+            for _ in 0..3 {
+                let _ = polled_rx.recv_timeout(Duration::from_secs(5));
+            }
+            f.write_all(&bytes[2880 + 3000..]).unwrap();
+            f.flush().unwrap();
+        }
+    });
+
+    let mut got: Vec<Frame> = Vec::new();
+    let deadline = Instant::now() + Duration::from_secs(30);
+    while got.len() < N && Instant::now() < deadline {
+        for a in watcher.poll() {
+            match a {
+                Arrival::Frame(f) => got.push(*f),
+                Arrival::Problem(p) => panic!("unexpected problem: {p}"),
+            }
+        }
+        let _ = polled_tx.send(());
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    writer.join().unwrap();
+    // Nothing more turns up later.
+    for _ in 0..3 {
+        assert!(watcher.poll().is_empty());
+    }
+    assert_eq!(got.len(), N, "frames lost");
+    for (k, f) in got.iter().enumerate() {
+        assert_eq!(f.meta.index, k as u64);
+        assert_eq!(f.image, frame(k).image, "frame {k} read half");
+    }
+    assert_eq!(watcher.files_taken(), N);
+}
+
+#[test]
+fn a_bad_file_is_reported_once_and_watching_goes_on() {
+    let cam = tempfile::tempdir().unwrap();
+    let mut w = Watcher::new(cam.path()).unwrap();
+    std::fs::write(cam.path().join("junk.fits"), "not an image\n".repeat(400)).unwrap();
+    write_frame(
+        cam.path().join("good.fits"),
+        &frame(1),
+        &WriteOptions::default(),
+    )
+    .unwrap();
+    // First poll: sizes noted; second: both stable and read.
+    assert!(w.poll().is_empty());
+    let arrivals = w.poll();
+    assert_eq!(arrivals.len(), 2);
+    match &arrivals[0] {
+        Arrival::Frame(f) => assert_eq!(f.image, frame(1).image),
+        other => panic!("{other:?}"),
+    }
+    match &arrivals[1] {
+        Arrival::Problem(p) => assert!(p.contains("junk.fits: not a FITS file"), "{p}"),
+        other => panic!("{other:?}"),
+    }
+    assert!(w.poll().is_empty());
+    assert!(Watcher::new(cam.path().join("nope")).is_err());
+}
