@@ -27,6 +27,9 @@ enum Command {
     Detect(commands::detect::Args),
     /// Run the whole acquisition without a terminal; print a summary.
     Headless(commands::headless::Args),
+    /// The operator interface over recorded FITS frames (or a camera's
+    /// directory with --watch).
+    Replay(commands::replay::Args),
     /// The paper's Fig. 7: binary-companion contamination against separation.
     Contamination(commands::contamination::Args),
     /// Write the paper's figures (1, 5, 7) as PNG and SVG with a summary.
@@ -44,6 +47,7 @@ fn main() -> std::process::ExitCode {
         Some(Command::Ao(a)) => commands::ao::run(&a),
         Some(Command::Detect(a)) => commands::detect::run(&a),
         Some(Command::Headless(a)) => commands::headless::run(&a),
+        Some(Command::Replay(a)) => commands::replay::run(&a),
         Some(Command::Contamination(a)) => commands::contamination::run(&a),
         Some(Command::Report(a)) => commands::report::run(&a),
         Some(Command::Bench(a)) => commands::bench::run(&a),

@@ -200,3 +200,168 @@ fn sample_single_agrees_with_its_live_run() {
 fn sample_binary_agrees_with_its_live_run() {
     sample_agrees("binary", 100);
 }
+
+// ---- the replay driver and the interface's replay keys ----
+
+use crossterm::event::{KeyCode, KeyEvent, KeyModifiers};
+use ratatui::Terminal;
+use ratatui::backend::TestBackend;
+use smfcouple::tui::app::{App, Request};
+use smfcouple::tui::driver::Control;
+use smfcouple::tui::image_view::RenderMode;
+use smfcouple::tui::keys;
+use smfcouple::tui::layout;
+use smfcouple::tui::replay::{ReplayControl, Replayer, Source, region_path, write_overlay_regions};
+use smfcouple::tui::style_map::buffer_text;
+use smfcouple::tui::theme::Theme;
+
+fn sample_replayer() -> Replayer {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("sample-frames/single");
+    let archive = Archive::open(dir.to_str().unwrap()).unwrap();
+    let scene = Scene::preset("single").unwrap();
+    let rl = build_replay(
+        &archive,
+        &scene,
+        AcquireConfig::default(),
+        Script::default(),
+    )
+    .unwrap();
+    Replayer::new(Source::Archive(archive), rl)
+}
+
+fn press(app: &mut App, code: KeyCode) -> Vec<Request> {
+    let m = match code {
+        KeyCode::Char(c) if c.is_ascii_uppercase() => KeyModifiers::SHIFT,
+        _ => KeyModifiers::NONE,
+    };
+    app.handle_key(&KeyEvent::new(code, m))
+}
+
+/// Requests of the interface, carried to the replayer as the terminal
+/// loop does; the update shown after them.
+fn obey(r: &mut Replayer, app: &mut App, reqs: Vec<Request>) {
+    for q in reqs {
+        let c = match q {
+            Request::Replay(rc) => Control::Replay(rc),
+            Request::Command(c) => Control::Command(c),
+            Request::Pause(p) => Control::Pause(p),
+            other => panic!("unexpected {other:?}"),
+        };
+        if let Some(u) = r.control(c).unwrap() {
+            app.on_update(u);
+        }
+    }
+}
+
+#[test]
+fn replay_keys_step_jump_and_show_the_header_keys() {
+    let mut r = sample_replayer();
+    let mut app = App::new(Theme::default(), true, RenderMode::HalfBlock);
+    app.on_update(r.seek(0).unwrap());
+    let info = app.replay.clone().unwrap();
+    assert_eq!((info.position, info.len), (0, 200));
+
+    // Forward, back, last, first, jump to 68.
+    let step = |app: &mut App, r: &mut Replayer, code| {
+        let q = press(app, code);
+        obey(r, app, q);
+        app.replay.as_ref().unwrap().position
+    };
+    assert_eq!(step(&mut app, &mut r, KeyCode::Right), 1);
+    assert_eq!(step(&mut app, &mut r, KeyCode::Char('.')), 2);
+    assert_eq!(step(&mut app, &mut r, KeyCode::Left), 1);
+    assert_eq!(step(&mut app, &mut r, KeyCode::Char('G')), 199);
+    assert_eq!(app.phase().name(), "holding");
+    assert_eq!(step(&mut app, &mut r, KeyCode::Char('g')), 0);
+    assert_eq!(app.phase().name(), "detecting");
+    assert!(press(&mut app, KeyCode::Char(':')).is_empty());
+    for c in "68".chars() {
+        assert!(press(&mut app, KeyCode::Char(c)).is_empty());
+    }
+    let q = press(&mut app, KeyCode::Enter);
+    assert_eq!(q, vec![Request::Replay(ReplayControl::Goto(68))]);
+    obey(&mut r, &mut app, q);
+    assert_eq!(app.replay.as_ref().unwrap().position, 68);
+    // The recording's own telemetry says holding from frame 68.
+    assert_eq!(app.phase().name(), "holding");
+    assert_eq!(app.frame.as_ref().unwrap().meta.index, 68);
+
+    // Speed doubles and halves within its limits.
+    let q = press(&mut app, KeyCode::Char(']'));
+    obey(&mut r, &mut app, q);
+    assert_eq!(app.replay.as_ref().unwrap().speed, 2.0);
+    for _ in 0..10 {
+        let q = press(&mut app, KeyCode::Char('['));
+        obey(&mut r, &mut app, q);
+    }
+    assert_eq!(app.replay.as_ref().unwrap().speed, 0.125);
+
+    // The panel: frame number, time, EXPTIME, REFSON, FIBERX/Y (1-based,
+    // as in the header) and what would be sent.
+    let f = app.frame.clone().unwrap();
+    let mut term = Terminal::new(TestBackend::new(140, 44)).unwrap();
+    term.draw(|fr| layout::draw(&mut app, fr)).unwrap();
+    let text = buffer_text(term.backend().buffer());
+    assert!(text.contains("68/199"), "{text}");
+    assert!(text.contains("t 3.400 s  EXPTIME 0.050 s"), "{text}");
+    let fiber = f.meta.fiber.unwrap();
+    let want = format!(
+        "REFSON   T  FIBERX/Y {:.2}/{:.2}",
+        fiber.x + 1.0,
+        fiber.y + 1.0
+    );
+    assert!(text.contains(&want), "{want} not in {text}");
+    assert!(text.contains("send stage velocity ("), "{text}");
+    // The footer offers the replay keys.
+    assert!(text.contains("frame") && text.contains("goto"), "{text}");
+    assert!(keys::help_lines_for(true).len() > keys::help_lines().len());
+}
+
+#[test]
+fn replay_keys_do_nothing_on_a_live_source() {
+    let mut app = App::new(Theme::default(), true, RenderMode::HalfBlock);
+    assert!(press(&mut app, KeyCode::Right).is_empty());
+    assert!(press(&mut app, KeyCode::Char('w')).is_empty());
+    assert!(app.jump.is_none());
+}
+
+#[test]
+fn region_key_writes_the_overlays_beside_the_frame() {
+    let dir = tempfile::tempdir().unwrap();
+    let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("sample-frames/single");
+    for k in 0..3 {
+        let name = format!("frame_{k:05}.fits");
+        std::fs::copy(src.join(&name), dir.path().join(&name)).unwrap();
+    }
+    let archive = Archive::open(dir.path().to_str().unwrap()).unwrap();
+    let scene = Scene::preset("single").unwrap();
+    let rl = build_replay(
+        &archive,
+        &scene,
+        AcquireConfig::default(),
+        Script::default(),
+    )
+    .unwrap();
+    let mut r = Replayer::new(Source::Archive(archive), rl);
+    let mut app = App::new(Theme::default(), true, RenderMode::HalfBlock);
+    app.on_update(r.seek(2).unwrap());
+    assert_eq!(
+        press(&mut app, KeyCode::Char('w')),
+        vec![Request::WriteRegions]
+    );
+    let path = write_overlay_regions(&app).unwrap();
+    assert_eq!(path, dir.path().join("frame_00002.reg"));
+    assert_eq!(region_path(app.frame.as_ref().unwrap()).unwrap(), path);
+    let text = std::fs::read_to_string(&path).unwrap();
+    let snap = app.snapshot.as_ref().unwrap();
+    assert!(!snap.candidates.is_empty());
+    // One circle per candidate at its 1-based centroid.
+    let c = snap.candidates[0].centroid;
+    let want = format!("circle({:.3},{:.3}", c.x + 1.0, c.y + 1.0);
+    assert!(text.contains("image"), "{text}");
+    assert!(
+        text.lines().filter(|l| l.starts_with("circle(")).count() >= snap.candidates.len(),
+        "{text}"
+    );
+    assert!(text.contains(&want), "{want} in {text}");
+}

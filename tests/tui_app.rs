@@ -266,7 +266,7 @@ fn help_overlay_lists_every_key_and_every_line_dispatches() {
     let buf = r.draw();
     let text = buffer_text(&buf);
     insta::assert_snapshot!("help_overlay_text", text.clone());
-    for b in KEYS {
+    for b in KEYS.iter().filter(|b| b.when != keys::When::Replay) {
         let label = keys::keys_label(b);
         assert!(
             text.lines()
@@ -283,7 +283,11 @@ fn help_overlay_lists_every_key_and_every_line_dispatches() {
     let left = top.chars().position(|c| c == '┌').unwrap();
     let mut seen = 0;
     for line in text.lines() {
-        let Some(row) = KEYS.iter().find(|b| line.contains(b.help)) else {
+        let Some(row) = KEYS
+            .iter()
+            .filter(|b| b.when != keys::When::Replay)
+            .find(|b| line.contains(b.help))
+        else {
             continue;
         };
         let inner: String = line.chars().skip(left + 1).collect();
@@ -298,7 +302,9 @@ fn help_overlay_lists_every_key_and_every_line_dispatches() {
         }
         seen += 1;
     }
-    assert_eq!(seen, KEYS.len());
+    // The replay keys are in the help of a replay only.
+    let live = KEYS.iter().filter(|b| b.when != keys::When::Replay);
+    assert_eq!(seen, live.count());
     // ? again closes it.
     r.press(key('?'));
     assert!(!r.app.show_help);

@@ -6,6 +6,7 @@ pub mod bench;
 pub mod contamination;
 pub mod detect;
 pub mod headless;
+pub mod replay;
 pub mod report;
 pub mod run;
 pub mod simulate;

@@ -6,7 +6,7 @@ use crate::core::acquire::AcquireConfig;
 use crate::core::sim::scene::Scene;
 use crate::tui::app::App;
 use crate::tui::colormap::truecolor_from_colorterm;
-use crate::tui::driver::{Driver, interactive_loop};
+use crate::tui::driver::{Driver, Link, interactive_loop};
 use crate::tui::image_view::RenderMode;
 use crate::tui::theme::{Theme, no_color_requested, user_theme_dir};
 use std::time::Duration;
@@ -29,6 +29,10 @@ pub struct Args {
     /// as fast as the machine allows).
     #[arg(long)]
     pub frame_period: Option<f64>,
+    /// Record every frame (float32 FITS with keys and the stars' fields)
+    /// and the telemetry CSV here.
+    #[arg(long, value_name = "DIR")]
+    pub record: Option<std::path::PathBuf>,
 }
 
 impl Default for Args {
@@ -39,6 +43,7 @@ impl Default for Args {
             theme: "default".into(),
             render: Render::Halfblock,
             frame_period: None,
+            record: None,
         }
     }
 }
@@ -78,8 +83,56 @@ pub fn run(a: &Args) -> anyhow::Result<()> {
     let mut app = App::new(theme, truecolor, mode);
     app.themes = themes;
     app.mfd = mfd;
+    let keys = crate::commands::simulate::scene_keys(cl.sim.scene());
     let mut driver = Driver::spawn(cl, Duration::from_secs_f64(period));
-    let result = crate::tui::terminal::run(app, &driver.link);
+    let result = match &a.record {
+        None => crate::tui::terminal::run(app, &driver.link),
+        Some(dir) => {
+            let opts = crate::io::fits::WriteOptions {
+                extra_keys: keys,
+                ..Default::default()
+            };
+            let rec = crate::io::record::Recorder::create(dir, opts)?;
+            let (link, relay) = recording_relay(&mut driver.link, rec);
+            let r = crate::tui::terminal::run(app, &link);
+            drop(link);
+            driver.stop();
+            if let Ok(Err(e)) = relay.join() {
+                eprintln!("smfcouple: recording stopped: {e}");
+            }
+            r
+        }
+    };
     driver.stop();
     Ok(result?)
+}
+
+/// A thread between the frame source and the interface that records every
+/// update it passes on (frames the source dropped for a slow display are
+/// not recorded: they are counted in the panel).
+fn recording_relay(
+    source: &mut Link,
+    mut rec: crate::io::record::Recorder,
+) -> (
+    Link,
+    std::thread::JoinHandle<Result<(), crate::io::record::RecordError>>,
+) {
+    let (tx, rx) = std::sync::mpsc::sync_channel(Driver::QUEUE);
+    let (_, idle) = std::sync::mpsc::sync_channel(0);
+    let updates = std::mem::replace(&mut source.updates, idle);
+    let relay = std::thread::spawn(move || {
+        for u in updates {
+            rec.record(&u.frame, &u.telemetry)?;
+            match tx.try_send(u) {
+                Ok(()) | Err(std::sync::mpsc::TrySendError::Full(_)) => {}
+                Err(std::sync::mpsc::TrySendError::Disconnected(_)) => break,
+            }
+        }
+        rec.finish()
+    });
+    let link = Link {
+        updates: rx,
+        control: source.control.clone(),
+    };
+    (link, relay)
 }

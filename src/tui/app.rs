@@ -15,6 +15,7 @@ use crate::tui::image_view::{
 };
 use crate::tui::keys::{self, Action};
 use crate::tui::overlay::Mark;
+use crate::tui::replay::{ReplayControl, ReplayInfo};
 use crate::tui::stretch::{LevelMap, Limits, StretchParams, ZScaleParams};
 use crate::tui::theme::Theme;
 use crossterm::event::KeyEvent;
@@ -27,6 +28,10 @@ pub enum Request {
     Command(Command),
     Pause(bool),
     Quit,
+    /// Frame stepping and speed (replay).
+    Replay(ReplayControl),
+    /// Write the overlays as a ds9 region file beside the frame (replay).
+    WriteRegions,
 }
 
 /// One chart sample (time in seconds; NaN where unknown).
@@ -83,6 +88,11 @@ pub struct App {
     pub shown: u64,
     /// Index of the frame the last draw showed.
     pub last_drawn: Option<u64>,
+    /// Where a replay stands (`None` on a live source); set by the
+    /// updates, and before the first one by the replay command.
+    pub replay: Option<ReplayInfo>,
+    /// The frame number being typed after the jump key.
+    pub jump: Option<String>,
 }
 
 impl App {
@@ -123,6 +133,8 @@ impl App {
             received: 0,
             shown: 0,
             last_drawn: None,
+            replay: None,
+            jump: None,
             theme,
         }
     }
@@ -171,6 +183,9 @@ impl App {
         self.last_row = Some(u.telemetry);
         self.frame = Some(u.frame);
         self.stats = u.stats;
+        if u.replay.is_some() {
+            self.replay = u.replay;
+        }
         self.follow_highlight();
         self.dirty = true;
         self.image_dirty = true;
@@ -225,7 +240,11 @@ impl App {
 
     /// A key pressed: what the source must do (the view changes here).
     pub fn handle_key(&mut self, ev: &KeyEvent) -> Vec<Request> {
+        if self.jump.is_some() {
+            return self.jump_key(ev);
+        }
         match keys::binding_for(ev) {
+            Some(b) if b.when == keys::When::Replay && self.replay.is_none() => Vec::new(),
             Some(b) => {
                 let phase = self.phase();
                 if !b.when.applies(&phase) {
@@ -238,6 +257,33 @@ impl App {
                 self.act(b.action)
             }
             None => Vec::new(),
+        }
+    }
+
+    /// A key while a frame number is typed: digits, Backspace, Enter
+    /// jumps, Esc gives up.
+    fn jump_key(&mut self, ev: &KeyEvent) -> Vec<Request> {
+        use crossterm::event::KeyCode;
+        self.dirty = true;
+        let typed = self.jump.get_or_insert_with(String::new);
+        match ev.code {
+            KeyCode::Char(c) if c.is_ascii_digit() && typed.len() < 9 => {
+                typed.push(c);
+                Vec::new()
+            }
+            KeyCode::Backspace => {
+                typed.pop();
+                Vec::new()
+            }
+            KeyCode::Enter => {
+                let n = self.jump.take().and_then(|t| t.parse::<usize>().ok());
+                n.map_or_else(Vec::new, |n| vec![Request::Replay(ReplayControl::Goto(n))])
+            }
+            KeyCode::Esc => {
+                self.jump = None;
+                Vec::new()
+            }
+            _ => Vec::new(),
         }
     }
 
@@ -355,6 +401,17 @@ impl App {
                 self.view_changed();
                 Vec::new()
             }
+            Action::NextFrame => vec![Request::Replay(ReplayControl::Step(1))],
+            Action::PrevFrame => vec![Request::Replay(ReplayControl::Step(-1))],
+            Action::FirstFrame => vec![Request::Replay(ReplayControl::First)],
+            Action::LastFrame => vec![Request::Replay(ReplayControl::Last)],
+            Action::Faster => vec![Request::Replay(ReplayControl::Faster)],
+            Action::Slower => vec![Request::Replay(ReplayControl::Slower)],
+            Action::JumpToFrame => {
+                self.jump = Some(String::new());
+                Vec::new()
+            }
+            Action::WriteRegions => vec![Request::WriteRegions],
             Action::Theme => {
                 if !self.themes.is_empty() {
                     let k = self

@@ -44,6 +44,8 @@ pub struct Update {
     /// Messages of this frame and of the commands applied before it.
     pub messages: Vec<(Level, String)>,
     pub stats: Stats,
+    /// Where a replay stands (`None` for a live source).
+    pub replay: Option<crate::tui::replay::ReplayInfo>,
 }
 
 /// What the interface sends to the source.
@@ -55,6 +57,8 @@ pub enum Control {
     Pause(bool),
     /// Stop the stage and end.
     Quit,
+    /// Frame stepping and speed of a replay (a live source ignores it).
+    Replay(crate::tui::replay::ReplayControl),
 }
 
 /// The messages among a list of effects.
@@ -94,6 +98,7 @@ pub fn step_update(cl: &mut ClosedLoop, mut pending: Vec<(Level, String)>, stats
         telemetry,
         messages: pending,
         stats,
+        replay: None,
     }
 }
 
@@ -177,6 +182,7 @@ fn run(mut cl: ClosedLoop, period: Duration, tx: SyncSender<Update>, rx: Receive
                     cl.sim.stage_mut().stop();
                     return;
                 }
+                Some(Control::Replay(_)) => {}
                 None if paused => {}
                 None => break,
             }

@@ -39,6 +39,19 @@ pub enum Action {
     PanDown,
     ResetView,
     Theme,
+    /// Replay: the next / previous recorded frame.
+    NextFrame,
+    PrevFrame,
+    /// Replay: the first / last frame.
+    FirstFrame,
+    LastFrame,
+    /// Replay: type a frame number, Enter jumps to it.
+    JumpToFrame,
+    /// Replay: playback speed ×2 / ÷2.
+    Faster,
+    Slower,
+    /// Replay: write the overlays as a ds9 region file beside the frame.
+    WriteRegions,
 }
 
 /// One key: a code and whether Ctrl is held (Shift is carried by the
@@ -127,6 +140,8 @@ pub enum When {
     Loop,
     /// Any phase but detecting.
     Sequence,
+    /// Replaying a recording (any phase); not bound on the simulator.
+    Replay,
 }
 
 impl When {
@@ -143,6 +158,7 @@ impl When {
                 Phase::Identified | Phase::Aligning | Phase::Holding | Phase::Safe(_)
             ),
             When::Sequence => !matches!(phase, Phase::Detecting),
+            When::Replay => true,
         }
     }
 
@@ -153,6 +169,7 @@ impl When {
             When::BeforeLoop => "before loop",
             When::Loop => "loop",
             When::Sequence => "sequence",
+            When::Replay => "replay",
         }
     }
 }
@@ -360,6 +377,63 @@ pub const KEYS: &[Binding] = &[
         false,
     ),
     row(
+        &[code(KeyCode::Right), ch('.')],
+        A::NextFrame,
+        "frame",
+        "next frame",
+        W::Replay,
+        true,
+    ),
+    row(
+        &[code(KeyCode::Left), ch(',')],
+        A::PrevFrame,
+        "",
+        "previous frame",
+        W::Replay,
+        true,
+    ),
+    row(
+        &[ch('g')],
+        A::FirstFrame,
+        "first/last",
+        "first frame",
+        W::Replay,
+        true,
+    ),
+    row(&[ch('G')], A::LastFrame, "", "last frame", W::Replay, true),
+    row(
+        &[ch(':')],
+        A::JumpToFrame,
+        "goto",
+        "jump to frame N (type N, then Enter)",
+        W::Replay,
+        true,
+    ),
+    row(
+        &[ch(']')],
+        A::Faster,
+        "speed",
+        "play faster (×2)",
+        W::Replay,
+        true,
+    ),
+    row(
+        &[ch('[')],
+        A::Slower,
+        "",
+        "play slower (÷2)",
+        W::Replay,
+        true,
+    ),
+    row(
+        &[ch('w')],
+        A::WriteRegions,
+        "regions",
+        "write the overlays as a ds9 region file beside the frame",
+        W::Replay,
+        false,
+    ),
+    row(
         &[ch('?')],
         A::Help,
         "help",
@@ -405,8 +479,16 @@ pub fn keys_label(b: &Binding) -> String {
 /// binding that applies; bindings without a hint of their own (the second
 /// half of a raise/lower pair) join the previous one's key.
 pub fn footer_hints(phase: &Phase) -> Vec<(String, &'static str)> {
+    footer_hints_for(phase, false)
+}
+
+/// Footer hints for `phase`, with the replay keys when `replay`.
+pub fn footer_hints_for(phase: &Phase, replay: bool) -> Vec<(String, &'static str)> {
     let mut out: Vec<(String, &'static str)> = Vec::new();
-    for b in KEYS.iter().filter(|b| b.footer && b.when.applies(phase)) {
+    for b in KEYS
+        .iter()
+        .filter(|b| b.footer && b.when.applies(phase) && (replay || b.when != When::Replay))
+    {
         let key = b.keys[0].label();
         if b.hint.is_empty() {
             if let Some(last) = out.last_mut() {
@@ -425,7 +507,13 @@ pub const HELP_KEY_WIDTH: usize = 16;
 
 /// The help overlay's lines, one per binding: keys, help text, phases.
 pub fn help_lines() -> Vec<String> {
+    help_lines_for(false)
+}
+
+/// The help overlay's lines, with the replay keys when `replay`.
+pub fn help_lines_for(replay: bool) -> Vec<String> {
     KEYS.iter()
+        .filter(|b| replay || b.when != When::Replay)
         .map(|b| {
             let when = if b.when == When::Always {
                 String::new()

@@ -143,7 +143,7 @@ fn footer(app: &App, area: Rect, buf: &mut Buffer) {
         Paragraph::new(Span::styled(format!(" {text}"), Style::default().fg(fg))).render(msg, buf);
     }
     let mut spans = vec![Span::raw(" ")];
-    for (key, hint) in keys::footer_hints(&app.phase()) {
+    for (key, hint) in keys::footer_hints_for(&app.phase(), app.replay.is_some()) {
         spans.push(Span::styled(
             key,
             Style::default()
@@ -161,7 +161,7 @@ fn footer(app: &App, area: Rect, buf: &mut Buffer) {
 /// The help overlay: one line per key-table row.
 fn help(app: &App, area: Rect, buf: &mut Buffer) {
     let s = &app.theme.slots;
-    let lines = keys::help_lines();
+    let lines = keys::help_lines_for(app.replay.is_some());
     let w = (lines.iter().map(|l| l.chars().count()).max().unwrap_or(0) as u16 + 4)
         .min(area.width.saturating_sub(2));
     let h = (lines.len() as u16 + 2).min(area.height);

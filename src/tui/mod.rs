@@ -36,6 +36,7 @@ pub mod layout;
 pub mod measure;
 pub mod overlay;
 pub mod panel;
+pub mod replay;
 pub mod stretch;
 pub mod style_map;
 pub mod terminal;

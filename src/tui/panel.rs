@@ -78,20 +78,24 @@ pub fn render(app: &App, area: Rect, buf: &mut Buffer) {
         )));
     }
     let snap = app.snapshot.as_ref();
-    let (frame, t) = snap.map_or((0, 0.0), |s| (s.frame, s.t));
-    lines.push(kv(
-        "frame",
-        format!("{frame}  t {t:.2} s  {:.1} fps", app.stats.fps),
-        text,
-    ));
-    lines.push(kv(
-        "frames",
-        format!(
-            "{} made, {} shown, {} dropped",
-            app.stats.produced, app.shown, app.stats.display_dropped
-        ),
-        text,
-    ));
+    if let Some(r) = &app.replay {
+        replay_lines(app, r, &kv, text, &mut lines);
+    } else {
+        let (frame, t) = snap.map_or((0, 0.0), |s| (s.frame, s.t));
+        lines.push(kv(
+            "frame",
+            format!("{frame}  t {t:.2} s  {:.1} fps", app.stats.fps),
+            text,
+        ));
+        lines.push(kv(
+            "frames",
+            format!(
+                "{} made, {} shown, {} dropped",
+                app.stats.produced, app.shown, app.stats.display_dropped
+            ),
+            text,
+        ));
+    }
     if let Some(sn) = snap {
         let p = &sn.params;
         let r2 = std::f64::consts::SQRT_2;
@@ -177,6 +181,48 @@ pub fn render(app: &App, area: Rect, buf: &mut Buffer) {
         )));
     }
     Paragraph::new(lines).render(inner, buf);
+}
+
+/// A replay's lines: position and speed, the frame's time and the header
+/// keys that matter (EXPTIME, REFSON, FIBERX/FIBERY as written, 1-based),
+/// and what the sequence would send on this frame.
+fn replay_lines<'a>(
+    app: &App,
+    r: &crate::tui::replay::ReplayInfo,
+    kv: &dyn Fn(&str, String, Style) -> Line<'a>,
+    text: Style,
+    lines: &mut Vec<Line<'a>>,
+) {
+    let play = if r.playing { "▶" } else { "❚❚" };
+    let watch = if r.watching { "  watching" } else { "" };
+    let last = r.len.saturating_sub(1);
+    let pos = match &app.jump {
+        Some(typed) => format!("goto {typed}_ (of 0–{last})"),
+        None => format!("{}/{last}  {play} {}×{watch}", r.position, r.speed),
+    };
+    lines.push(kv("frame", pos, text));
+    let Some(f) = &app.frame else { return };
+    let m = &f.meta;
+    lines.push(kv(
+        "time",
+        format!("t {:.3} s  EXPTIME {:.3} s", m.t, m.exptime),
+        text,
+    ));
+    let refson = match m.refs_on {
+        Some(true) => "T",
+        Some(false) => "F",
+        None => "—",
+    };
+    let fiber = m.fiber.map_or("—".to_string(), |p| {
+        format!("{:.2}/{:.2}", p.x + 1.0, p.y + 1.0)
+    });
+    lines.push(kv("REFSON", format!("{refson}  FIBERX/Y {fiber}"), text));
+    let send = if r.would_send.is_empty() {
+        "—".to_string()
+    } else {
+        r.would_send.join("; ")
+    };
+    lines.push(kv("would", format!("send {send}"), text));
 }
 
 /// The candidate list, brightest first, scrolled to keep the highlight in

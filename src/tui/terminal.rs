@@ -133,6 +133,19 @@ pub fn run(mut app: App, link: &Link) -> io::Result<()> {
                             }
                             Request::Command(c) => Control::Command(c),
                             Request::Pause(p) => Control::Pause(p),
+                            Request::Replay(r) => Control::Replay(r),
+                            Request::WriteRegions => {
+                                match crate::tui::replay::write_overlay_regions(&app) {
+                                    Ok(path) => app.push_message(
+                                        crate::core::acquire::Level::Info,
+                                        format!("regions written to {}", path.display()),
+                                    ),
+                                    Err(e) => {
+                                        app.push_message(crate::core::acquire::Level::Error, e)
+                                    }
+                                }
+                                continue;
+                            }
                         };
                         if link.control.send(c).is_err() {
                             return Err(io::Error::other("the frame source stopped"));

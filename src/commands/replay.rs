@@ -1,0 +1,135 @@
+//! `replay PATH [--watch]`: the operator interface over recorded frames (a
+//! FITS file, a cube, a multi-extension file, a directory or a glob), or
+//! following a directory a camera writes into. The acquisition sequence
+//! runs on the frames; what it would command is shown, not sent.
+
+use crate::commands::headless::{build_replay, replay_config};
+use crate::core::acquire::{AcquireConfig, AutoSelect};
+use crate::core::closed_loop::Script;
+use crate::core::replay::ReplayLoop;
+use crate::core::sim::scene::Scene;
+use crate::io::archive::Archive;
+use crate::io::watch::Watcher;
+use crate::tui::app::App;
+use crate::tui::colormap::truecolor_from_colorterm;
+use crate::tui::image_view::RenderMode;
+use crate::tui::replay::{ReplayDriver, ReplayInfo, Source};
+use crate::tui::theme::{Theme, no_color_requested, user_theme_dir};
+use std::time::Duration;
+
+#[derive(clap::Args, Debug, Clone)]
+pub struct Args {
+    /// A FITS file, cube or multi-extension file, a directory of them or a
+    /// glob (quote it); with --watch, the directory to follow.
+    pub path: String,
+    /// Follow the directory: frames are taken as the camera completes them.
+    #[arg(long)]
+    pub watch: bool,
+    /// Configuration for what the recording's keys do not say (frame
+    /// period, stage speed): a preset or a scene TOML file.
+    #[arg(long, default_value = "single")]
+    pub scene: String,
+    /// Select the brightest candidate at this frame (as `headless` does);
+    /// never with --interactive.
+    #[arg(long, default_value_t = 10)]
+    pub select_at: u64,
+    /// Confirm the target at this frame.
+    #[arg(long, default_value_t = 30)]
+    pub confirm_at: u64,
+    /// No scripted operator: select and confirm from the keyboard.
+    #[arg(long)]
+    pub interactive: bool,
+    /// Start paused on the first frame.
+    #[arg(long)]
+    pub paused: bool,
+    /// A theme name or a theme TOML file. NO_COLOR selects monochrome.
+    #[arg(long, default_value = "default")]
+    pub theme: String,
+    /// Image rendering: half-block (colour) or braille (low bandwidth).
+    #[arg(long, value_enum, default_value_t = crate::commands::run::Render::Halfblock)]
+    pub render: crate::commands::run::Render,
+}
+
+/// The scripted operator of a replay.
+pub fn script(a: &Args) -> Script {
+    if a.interactive {
+        Script {
+            select_at: u64::MAX,
+            select: AutoSelect::Brightest,
+            confirm_at: u64::MAX,
+        }
+    } else {
+        Script {
+            select_at: a.select_at,
+            select: AutoSelect::Brightest,
+            confirm_at: a.confirm_at,
+        }
+    }
+}
+
+/// The source and loop a replay runs, and the problems met opening it.
+pub fn open_source(a: &Args) -> anyhow::Result<(Source, ReplayLoop, Vec<String>)> {
+    let scene = Scene::load(&a.scene)?;
+    if a.watch {
+        let watcher = Watcher::new(&a.path)?;
+        let rl = ReplayLoop::new(
+            replay_config(AcquireConfig::default(), &scene, &[]),
+            script(a),
+        )?;
+        let source = Source::Watch {
+            watcher,
+            frames: Vec::new(),
+        };
+        return Ok((source, rl, Vec::new()));
+    }
+    let archive = Archive::open(&a.path)?;
+    let problems = archive.problems().to_vec();
+    let rl = build_replay(&archive, &scene, AcquireConfig::default(), script(a))?;
+    Ok((Source::Archive(archive), rl, problems))
+}
+
+pub fn run(a: &Args) -> anyhow::Result<()> {
+    let env = |k: &str| std::env::var(k).ok();
+    let user_dir = user_theme_dir(env("XDG_CONFIG_HOME").as_deref(), env("HOME").as_deref());
+    let no_color = no_color_requested(env("NO_COLOR").as_deref());
+    let theme = Theme::load(&a.theme, user_dir.as_deref(), no_color)?;
+    let themes: Vec<Theme> = if no_color {
+        vec![theme.clone()]
+    } else {
+        Theme::available(user_dir.as_deref())
+            .iter()
+            .filter_map(|n| Theme::load(n, user_dir.as_deref(), false).ok())
+            .collect()
+    };
+    let (source, rl, problems) = open_source(a)?;
+    let period = Duration::from_secs_f64(rl.acq.config().frame_period);
+    let mfd = rl.acq.config().mfd;
+    let truecolor = truecolor_from_colorterm(env("COLORTERM").as_deref());
+    let mode = match a.render {
+        crate::commands::run::Render::Halfblock => RenderMode::HalfBlock,
+        crate::commands::run::Render::Braille => RenderMode::BRAILLE,
+    };
+    let mut app = App::new(theme, truecolor, mode);
+    app.themes = themes;
+    app.mfd = mfd;
+    app.paused = a.paused;
+    // Replay keys from the start, before the first frame arrives.
+    app.replay = Some(ReplayInfo {
+        position: 0,
+        len: source.len(),
+        speed: 1.0,
+        playing: !a.paused,
+        watching: a.watch,
+        would_send: Vec::new(),
+    });
+    if source.is_empty() && !a.watch {
+        for p in &problems {
+            eprintln!("smfcouple: {p}");
+        }
+        anyhow::bail!("{}: no frame to replay", a.path);
+    }
+    let mut driver = ReplayDriver::spawn(source, rl, period, !a.paused, problems);
+    let result = crate::tui::terminal::run(app, &driver.link);
+    driver.stop();
+    Ok(result?)
+}
