@@ -107,3 +107,36 @@ fn a_bad_file_is_reported_once_and_watching_goes_on() {
     assert!(w.poll().is_empty());
     assert!(Watcher::new(cam.path().join("nope")).is_err());
 }
+
+/// The replay driver over a watched directory: frames that land are
+/// replayed through the sequence like an archive's.
+#[test]
+fn watched_frames_feed_the_replay() {
+    use smfcouple::core::acquire::AcquireConfig;
+    use smfcouple::core::closed_loop::Script;
+    use smfcouple::core::replay::ReplayLoop;
+    use smfcouple::tui::replay::{Replayer, Source};
+    let cam = tempfile::tempdir().unwrap();
+    let src = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("sample-frames/single");
+    let source = Source::Watch {
+        watcher: Watcher::new(cam.path()).unwrap(),
+        frames: Vec::new(),
+    };
+    let rl = ReplayLoop::new(AcquireConfig::default(), Script::default()).unwrap();
+    let mut r = Replayer::new(source, rl);
+    assert!(r.seek(0).is_none());
+    for k in 0..3 {
+        let name = format!("frame_{k:05}.fits");
+        std::fs::copy(src.join(&name), cam.path().join(&name)).unwrap();
+    }
+    assert!(r.source.refresh().is_empty());
+    assert_eq!(r.source.len(), 0); // sizes noted, not yet stable
+    assert!(r.source.refresh().is_empty());
+    assert_eq!(r.source.len(), 3);
+    let u = r.seek(2).unwrap();
+    assert_eq!(u.frame.meta.index, 2);
+    let info = u.replay.unwrap();
+    assert!(info.watching);
+    assert_eq!((info.position, info.len), (2, 3));
+    assert!(!u.snapshot.candidates.is_empty());
+}
