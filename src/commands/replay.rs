@@ -102,7 +102,8 @@ pub fn run(a: &Args) -> anyhow::Result<()> {
             .collect()
     };
     let (source, rl, problems) = open_source(a)?;
-    let period = Duration::from_secs_f64(rl.acq.config().frame_period);
+    let period = crate::tui::replay::frame_gap(rl.acq.config().frame_period)
+        .unwrap_or(Duration::from_millis(50));
     let mfd = rl.acq.config().mfd;
     let truecolor = truecolor_from_colorterm(env("COLORTERM").as_deref());
     let mode = match a.render {

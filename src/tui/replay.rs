@@ -371,11 +371,22 @@ impl Replayer {
                     .last
                     .as_ref()
                     .map(|(f, _, _)| f.meta.exptime)
-                    .filter(|e| e.is_finite() && *e > 0.0)
-                    .map_or(self.period, Duration::from_secs_f64);
+                    .and_then(|e| frame_gap(e).ok())
+                    .unwrap_or(self.period);
                 next_due = now + exptime.div_f64(self.speed);
             }
         }
+    }
+}
+
+/// The time between frames at speed 1 for an exposure time (s) from a
+/// header: positive, and at most a minute (a bad key must not stall the
+/// replay or overflow a duration).
+pub fn frame_gap(seconds: f64) -> Result<Duration, String> {
+    if seconds.is_finite() && seconds > 0.0 {
+        Ok(Duration::from_secs_f64(seconds.min(60.0)))
+    } else {
+        Err(format!("{seconds} s is not a frame period"))
     }
 }
 
