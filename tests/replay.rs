@@ -365,3 +365,35 @@ fn region_key_writes_the_overlays_beside_the_frame() {
     );
     assert!(text.contains(&want), "{want} in {text}");
 }
+
+/// Commands given during a replay are applied again where they were given
+/// when it is rewound, so stepping back shows the state the operator saw.
+#[test]
+fn operator_commands_are_replayed_after_a_rewind() {
+    use smfcouple::core::acquire::{AutoSelect, Command};
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("sample-frames/single");
+    let mut archive = Archive::open(dir.to_str().unwrap()).unwrap();
+    let scene = Scene::preset("single").unwrap();
+    let nobody = Script {
+        select_at: u64::MAX,
+        select: AutoSelect::Brightest,
+        confirm_at: u64::MAX,
+    };
+    let mut rl = build_replay(&archive, &scene, AcquireConfig::default(), nobody).unwrap();
+    let mut first = Vec::new();
+    for k in 0..60 {
+        if k == 5 {
+            rl.command(Command::SelectAuto(AutoSelect::Brightest));
+        }
+        if k == 20 {
+            rl.command(Command::Confirm);
+        }
+        first.push(rl.step(&archive.read(k).unwrap()));
+    }
+    assert_eq!(first[59].state, "aligning");
+    rl.rewind().unwrap();
+    for (k, want) in first.iter().enumerate() {
+        let again = rl.step(&archive.read(k).unwrap());
+        assert_rows(want, &again, 0.0);
+    }
+}
