@@ -2,22 +2,29 @@
 //! terminal: a scripted operator selects and confirms, the summary is
 //! printed and every frame's telemetry can be written.
 //!
-//! It runs through the runtime's tasks (source, core, stage, telemetry,
-//! a counting display), with the in-process stage or `--stage
-//! tcp://HOST:PORT`. The load run of the runtime is
-//! `headless --frames 60000 --paced-hz 1000` (60 s of a 1 kHz camera);
-//! the summary compares frames produced and processed.
+//! A simulator run goes through the runtime's tasks (source, core, stage,
+//! telemetry, a counting display), with the in-process stage or `--stage
+//! tcp://HOST:PORT`; the load run is `headless --frames 60000 --paced-hz
+//! 1000` (60 s of a 1 kHz camera) and the summary compares frames produced
+//! and processed. With `--fits` the same sequence runs over recorded frames
+//! instead (an archive: a file, a cube, a directory or a glob); frames that
+//! cannot be read are reported under `problems` and the run goes on.
+//! `--record` writes every frame and the telemetry, to be replayed later
+//! (that run steps the closed loop directly, frame by frame).
 
+use crate::commands::simulate::scene_keys;
 use crate::core::acquire::{AcquireConfig, AutoSelect, TargetPoint};
 use crate::core::closed_loop::{ClosedLoop, Script};
+use crate::core::replay::ReplayLoop;
 use crate::core::sim::scene::{Scene, TipTilt};
-use crate::core::telemetry::{Summary, summarize};
+use crate::core::telemetry::{Summary, TelemetryRow, summarize};
+use crate::io::archive::Archive;
+use crate::io::fits::{HeaderKey, KeyValue, PixelType, WriteOptions, read_frame_keys};
+use crate::io::record::Recorder;
 use crate::io::telemetry::TelemetryWriter;
 use crate::runtime::stage::LinkTimeouts;
-use crate::runtime::{
-    RunReport, Runtime, RuntimeConfig, Source, StageLink, spawn_counting_display,
-};
-use serde::Serialize;
+use crate::runtime::{Runtime, RuntimeConfig, Source, StageLink, spawn_counting_display};
+use serde::{Deserialize, Serialize};
 use std::path::PathBuf;
 use std::time::Duration;
 
@@ -73,14 +80,60 @@ pub struct Args {
     /// Stage link timeout for one request, milliseconds.
     #[arg(long, default_value_t = 50)]
     pub stage_timeout_ms: u64,
+    /// Run over recorded frames (a FITS file, cube, multi-extension file,
+    /// directory or glob) instead of the simulator; --scene then only
+    /// gives the configuration the recording's own keys do not.
+    #[arg(long, value_name = "PATH")]
+    pub fits: Option<String>,
+    /// Record every frame (FITS, with keys) and the telemetry CSV here.
+    #[arg(long, value_name = "DIR")]
+    pub record: Option<PathBuf>,
+    /// Pixel type of recorded frames.
+    #[arg(long, value_enum, default_value_t = crate::commands::simulate::Dtype::F32)]
+    pub record_dtype: crate::commands::simulate::Dtype,
+    /// Tile-compress recorded frames (lossless: Rice for u16, GZIP for f32).
+    #[arg(long)]
+    pub record_compress: bool,
+    /// Leave the stars' complex fields out of recorded frames (smaller;
+    /// no coupling figures on replay).
+    #[arg(long)]
+    pub record_no_fields: bool,
 }
 
-/// The summary of a headless run: the acquisition's figures and the
-/// runtime's frame counters.
-#[derive(Clone, Debug, PartialEq, Serialize)]
-pub struct HeadlessSummary {
+impl Default for Args {
+    fn default() -> Self {
+        Self {
+            scene: "single".into(),
+            seed: 1,
+            frames: 200,
+            select: AutoSelect::Brightest,
+            select_at: 10,
+            confirm_at: 30,
+            target: Target::Centroid,
+            tip_tilt: None,
+            telemetry: None,
+            json: false,
+            fits: None,
+            record: None,
+            record_dtype: crate::commands::simulate::Dtype::F32,
+            record_compress: false,
+            record_no_fields: false,
+            stage: None,
+            paced_hz: None,
+            frame_period: None,
+            stage_timeout_ms: 50,
+        }
+    }
+}
+
+/// The summary printed by `--json`: the run's [`Summary`], the problems
+/// met on the way (frames that could not be read) and the runtime's frame
+/// counters; the same keys for a simulator run and a replay.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct RunSummary {
     #[serde(flatten)]
     pub summary: Summary,
+    pub problems: Vec<String>,
     pub frames_produced: u64,
     pub frames_processed: u64,
     pub frames_shown: u64,
@@ -88,6 +141,15 @@ pub struct HeadlessSummary {
     /// Frames the paced camera made more than one period late.
     pub frames_late: u64,
     pub stage_link_downs: u64,
+}
+
+/// What a headless run produced.
+#[derive(Clone, Debug)]
+pub struct Outcome {
+    pub rows: Vec<TelemetryRow>,
+    pub summary: RunSummary,
+    /// Final phase, and its reason when failed or safe.
+    pub reason: Option<String>,
 }
 
 #[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
@@ -98,6 +160,59 @@ pub enum Target {
 
 fn parse_select(s: &str) -> Result<AutoSelect, String> {
     s.parse()
+}
+
+fn config(a: &Args) -> AcquireConfig {
+    AcquireConfig {
+        target_point: match a.target {
+            Target::Centroid => TargetPoint::Centroid,
+            Target::Matched => TargetPoint::Matched,
+        },
+        ..AcquireConfig::default()
+    }
+}
+
+fn script(a: &Args) -> Script {
+    Script {
+        select_at: a.select_at,
+        select: a.select,
+        confirm_at: a.confirm_at,
+    }
+}
+
+/// The sequence's configuration for replaying a recording: as the closed
+/// loop sets it up for `scene` (frame period, stage speed limit), with the
+/// recording's own FRPERIOD and VMAX keys taking precedence.
+pub fn replay_config(mut cfg: AcquireConfig, scene: &Scene, keys: &[HeaderKey]) -> AcquireConfig {
+    let key = |name: &str| {
+        keys.iter()
+            .find(|k| k.name == name)
+            .and_then(|k| match k.value {
+                KeyValue::F64(v) if v.is_finite() && v > 0.0 => Some(v),
+                KeyValue::I64(v) if v > 0 => Some(v as f64),
+                _ => None,
+            })
+    };
+    cfg.frame_period = key("FRPERIOD").unwrap_or(scene.frame_period);
+    let vmax = key("VMAX").unwrap_or(scene.stage.max_speed);
+    cfg.pi.max_speed = cfg.pi.max_speed.min(vmax);
+    cfg
+}
+
+/// The replay loop for an archive: the configuration from the first
+/// readable file's keys (see [`replay_config`]).
+pub fn build_replay(
+    archive: &Archive,
+    scene: &Scene,
+    cfg: AcquireConfig,
+    script: Script,
+) -> anyhow::Result<ReplayLoop> {
+    let keys = archive
+        .entries()
+        .first()
+        .and_then(|e| read_frame_keys(&e.file).ok())
+        .unwrap_or_default();
+    Ok(ReplayLoop::new(replay_config(cfg, scene, &keys), script)?)
 }
 
 /// Build the closed loop the arguments describe.
@@ -124,23 +239,11 @@ pub fn build(a: &Args) -> anyhow::Result<ClosedLoop> {
         );
         scene.frame_period = p;
     }
-    let cfg = AcquireConfig {
-        target_point: match a.target {
-            Target::Centroid => TargetPoint::Centroid,
-            Target::Matched => TargetPoint::Matched,
-        },
-        ..AcquireConfig::default()
-    };
-    let script = Script {
-        select_at: a.select_at,
-        select: a.select,
-        confirm_at: a.confirm_at,
-    };
-    Ok(ClosedLoop::new(scene, a.seed, cfg, script)?)
+    Ok(ClosedLoop::new(scene, a.seed, config(a), script(a))?)
 }
 
-/// The runtime configuration the arguments describe.
-pub fn runtime_config(a: &Args) -> anyhow::Result<RuntimeConfig> {
+/// Run the simulator through the runtime's tasks.
+fn execute_runtime(a: &Args) -> anyhow::Result<Outcome> {
     let cl = build(a)?;
     let stage = match &a.stage {
         None => StageLink::InProcess,
@@ -152,7 +255,7 @@ pub fn runtime_config(a: &Args) -> anyhow::Result<RuntimeConfig> {
             },
         },
     };
-    Ok(RuntimeConfig {
+    let cfg = RuntimeConfig {
         frames: a.frames,
         paced_hz: a.paced_hz,
         lockstep: a.paced_hz.is_none(),
@@ -166,13 +269,7 @@ pub fn runtime_config(a: &Args) -> anyhow::Result<RuntimeConfig> {
             .map(TelemetryWriter::create)
             .transpose()?,
         ..RuntimeConfig::default()
-    })
-}
-
-/// Run the acquisition through the runtime; the report and its summary.
-pub fn run_report(a: &Args) -> anyhow::Result<(RunReport, HeadlessSummary)> {
-    let cl = build(a)?;
-    let cfg = runtime_config(a)?;
+    };
     let rt = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
         .enable_all()
@@ -184,8 +281,9 @@ pub fn run_report(a: &Args) -> anyhow::Result<(RunReport, HeadlessSummary)> {
         let _ = display.await;
         rep
     })?;
-    let summary = HeadlessSummary {
+    let summary = RunSummary {
         summary: summarize(&rep.rows, rep.frames_dropped()),
+        problems: Vec::new(),
         frames_produced: rep.produced,
         frames_processed: rep.processed,
         frames_shown: rep.shown,
@@ -193,22 +291,143 @@ pub fn run_report(a: &Args) -> anyhow::Result<(RunReport, HeadlessSummary)> {
         frames_late: rep.late_frames,
         stage_link_downs: rep.link_downs,
     };
-    Ok((rep, summary))
+    Ok(Outcome {
+        reason: phase_reason(&rep.final_phase),
+        rows: rep.rows,
+        summary,
+    })
+}
+
+/// The recorder `--record` asks for, with the scene's keys.
+fn recorder(a: &Args, scene: Option<&Scene>) -> anyhow::Result<Option<Recorder>> {
+    let Some(dir) = &a.record else {
+        return Ok(None);
+    };
+    let opts = WriteOptions {
+        dtype: match a.record_dtype {
+            crate::commands::simulate::Dtype::F32 => PixelType::F32,
+            crate::commands::simulate::Dtype::U16 => PixelType::U16,
+        },
+        compress: a.record_compress,
+        extra_keys: scene.map(scene_keys).unwrap_or_default(),
+    };
+    let mut r = Recorder::create(dir, opts)?;
+    r.fields = !a.record_no_fields;
+    Ok(Some(r))
+}
+
+/// Runs the headless sequence (simulator or `--fits` archive) and returns
+/// its telemetry and summary; writes telemetry and the recording as asked.
+pub fn execute(a: &Args) -> anyhow::Result<Outcome> {
+    if a.fits.is_none() && a.record.is_none() {
+        return execute_runtime(a);
+    }
+    anyhow::ensure!(
+        a.stage.is_none() && a.paced_hz.is_none(),
+        "--stage and --paced-hz run the live simulator through the runtime; they do not go with --fits or --record"
+    );
+    let mut writer = a
+        .telemetry
+        .as_ref()
+        .map(TelemetryWriter::create)
+        .transpose()?;
+    let mut rows = Vec::new();
+    let mut problems = Vec::new();
+    let mut dropped: u64 = 0;
+    let reason;
+    if let Some(path) = &a.fits {
+        let scene = Scene::load(&a.scene)?;
+        let mut archive = Archive::open(path)?;
+        problems.extend(archive.problems().iter().cloned());
+        let mut rl = build_replay(&archive, &scene, config(a), script(a))?;
+        // A recording of a recording keeps the keys of its frames' scene.
+        let mut rec = recorder(a, None)?;
+        for k in 0..archive.len() {
+            match archive.read(k) {
+                Ok(frame) => {
+                    let row = rl.step(&frame);
+                    if let Some(w) = writer.as_mut() {
+                        w.write(&row)?;
+                    }
+                    if let Some(r) = rec.as_mut() {
+                        r.record(&frame, &row)?;
+                    }
+                    rows.push(row);
+                }
+                Err(e) => {
+                    problems.push(e.to_string());
+                    dropped += 1;
+                    rl.skip();
+                }
+            }
+        }
+        if let Some(r) = rec {
+            r.finish()?;
+        }
+        reason = phase_reason(rl.acq.phase());
+    } else {
+        let mut cl = build(a)?;
+        let mut rec = recorder(a, Some(cl.sim.scene()))?;
+        rows.reserve(a.frames);
+        for _ in 0..a.frames {
+            let (frame, row) = cl.step();
+            if let Some(w) = writer.as_mut() {
+                w.write(&row)?;
+            }
+            if let Some(r) = rec.as_mut() {
+                r.record(&frame, &row)?;
+            }
+            rows.push(row);
+        }
+        if let Some(r) = rec {
+            r.finish()?;
+        }
+        reason = phase_reason(cl.acq.phase());
+    }
+    if let Some(w) = writer {
+        w.finish()?;
+    }
+    let n = rows.len() as u64;
+    let summary = RunSummary {
+        summary: summarize(&rows, dropped),
+        problems,
+        frames_produced: n + dropped,
+        frames_processed: n,
+        frames_shown: 0,
+        telemetry_rows: n,
+        frames_late: 0,
+        stage_link_downs: 0,
+    };
+    Ok(Outcome {
+        rows,
+        summary,
+        reason,
+    })
+}
+
+fn phase_reason(p: &crate::core::acquire::Phase) -> Option<String> {
+    match p {
+        crate::core::acquire::Phase::Failed(why) | crate::core::acquire::Phase::Safe(why) => {
+            Some(why.clone())
+        }
+        _ => None,
+    }
 }
 
 pub fn run(a: &Args) -> anyhow::Result<()> {
-    let (rep, s) = run_report(a)?;
+    let out = execute(a)?;
     if a.json {
-        println!("{}", serde_json::to_string(&s)?);
+        println!("{}", serde_json::to_string(&out.summary)?);
     } else {
-        print_summary(&s, &rep);
+        print_summary(&out.summary, out.reason.as_deref());
     }
     Ok(())
 }
 
-fn print_summary(h: &HeadlessSummary, rep: &RunReport) {
-    let s = &h.summary;
+fn print_summary(rs: &RunSummary, reason: Option<&str>) {
+    let s = &rs.summary;
     let opt = |v: Option<u64>| v.map_or("never".to_string(), |k| format!("frame {k}"));
+    println!("frames processed          {}", s.frames);
     println!("references identified     {}", opt(s.identified_at_frame));
     println!("locked (holding)          {}", opt(s.locked_at_frame));
     println!(
@@ -222,16 +441,15 @@ fn print_summary(h: &HeadlessSummary, rep: &RunReport) {
     println!("R (10-frame mean), last 50 {:.3}", s.r_mean_last50);
     println!("eta, last 50              {:.3}", s.eta_mean_last50);
     println!("final state               {}", s.final_state);
-    if let crate::core::acquire::Phase::Failed(why) | crate::core::acquire::Phase::Safe(why) =
-        &rep.final_phase
-    {
+    if let Some(why) = reason {
         println!("reason                    {why}");
     }
-    println!("frames produced           {}", h.frames_produced);
-    println!("frames processed          {}", h.frames_processed);
+    println!("frames produced           {}", rs.frames_produced);
     println!("frames dropped            {}", s.frames_dropped);
-    println!("frames shown              {}", h.frames_shown);
-    println!("telemetry rows            {}", h.telemetry_rows);
-    println!("frames late (paced)       {}", h.frames_late);
-    println!("stage link downs          {}", h.stage_link_downs);
+    println!("telemetry rows            {}", rs.telemetry_rows);
+    println!("frames late (paced)       {}", rs.frames_late);
+    println!("stage link downs          {}", rs.stage_link_downs);
+    for p in &rs.problems {
+        println!("problem                   {p}");
+    }
 }
