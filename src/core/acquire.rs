@@ -543,7 +543,14 @@ impl Acquisition {
         };
         self.last_t = Some(frame.meta.t);
         let mut image = frame.image.clone();
-        let hot = match self.hot.correct(&mut image) {
+        // Once the loop is closed only the tracked windows matter: the learned
+        // static map is applied without the full-frame search.
+        let corrected = if self.is_closed_loop() {
+            Ok(self.hot.correct_static(&mut image))
+        } else {
+            self.hot.correct(&mut image)
+        };
+        let hot = match corrected {
             Ok(h) => h,
             Err(e) => {
                 // An unusable frame: say which, and move nothing on it.

@@ -434,6 +434,27 @@ impl HotPixels {
         Ok(to_xy(&flagged))
     }
 
+    /// Replace only the learned static map and any non-finite pixel, with
+    /// no per-frame search and no learning: the cheap correction for frames
+    /// where only a few tracked windows matter (the closed loop). Returns the
+    /// replaced pixels as `(x, y)`.
+    pub fn correct_static(&self, image: &mut Image) -> Vec<(usize, usize)> {
+        let mut set: PixSet = if self.shape == Some(image.dim()) {
+            self.static_map.clone()
+        } else {
+            BTreeSet::new()
+        };
+        for ((y, x), v) in image.indexed_iter() {
+            if !v.is_finite() {
+                set.insert((y, x));
+            }
+        }
+        if !set.is_empty() {
+            replace(image, &set);
+        }
+        to_xy(&set)
+    }
+
     /// The learned static map, as `(x, y)`.
     pub fn static_map(&self) -> Vec<(usize, usize)> {
         to_xy(&self.static_map)
