@@ -14,7 +14,7 @@ use crate::tui::app::App;
 use crate::tui::colormap::truecolor_from_colorterm;
 use crate::tui::image_view::RenderMode;
 use crate::tui::replay::{ReplayDriver, ReplayInfo, Source};
-use crate::tui::theme::{Theme, no_color_requested, user_theme_dir};
+
 use std::time::Duration;
 
 #[derive(clap::Args, Debug, Clone)]
@@ -89,23 +89,12 @@ pub fn open_source(a: &Args) -> anyhow::Result<(Source, ReplayLoop, Vec<String>)
 }
 
 pub fn run(a: &Args) -> anyhow::Result<()> {
-    let env = |k: &str| std::env::var(k).ok();
-    let user_dir = user_theme_dir(env("XDG_CONFIG_HOME").as_deref(), env("HOME").as_deref());
-    let no_color = no_color_requested(env("NO_COLOR").as_deref());
-    let theme = Theme::load(&a.theme, user_dir.as_deref(), no_color)?;
-    let themes: Vec<Theme> = if no_color {
-        vec![theme.clone()]
-    } else {
-        Theme::available(user_dir.as_deref())
-            .iter()
-            .filter_map(|n| Theme::load(n, user_dir.as_deref(), false).ok())
-            .collect()
-    };
+    let (theme, themes) = crate::commands::run::load_themes(&a.theme)?;
     let (source, rl, problems) = open_source(a)?;
     let period = crate::tui::replay::frame_gap(rl.acq.config().frame_period)
         .unwrap_or(Duration::from_millis(50));
     let mfd = rl.acq.config().mfd;
-    let truecolor = truecolor_from_colorterm(env("COLORTERM").as_deref());
+    let truecolor = truecolor_from_colorterm(std::env::var("COLORTERM").ok().as_deref());
     let mode = match a.render {
         crate::commands::run::Render::Halfblock => RenderMode::HalfBlock,
         crate::commands::run::Render::Braille => RenderMode::BRAILLE,

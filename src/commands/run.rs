@@ -54,11 +54,13 @@ pub enum Render {
     Braille,
 }
 
-pub fn run(a: &Args) -> anyhow::Result<()> {
+/// The theme `name` (a name or a TOML file) and the themes the `y` key
+/// cycles through, from the user's config directory and NO_COLOR.
+pub fn load_themes(name: &str) -> anyhow::Result<(Theme, Vec<Theme>)> {
     let env = |k: &str| std::env::var(k).ok();
     let user_dir = user_theme_dir(env("XDG_CONFIG_HOME").as_deref(), env("HOME").as_deref());
     let no_color = no_color_requested(env("NO_COLOR").as_deref());
-    let theme = Theme::load(&a.theme, user_dir.as_deref(), no_color)?;
+    let theme = Theme::load(name, user_dir.as_deref(), no_color)?;
     let themes: Vec<Theme> = if no_color {
         vec![theme.clone()]
     } else {
@@ -67,6 +69,11 @@ pub fn run(a: &Args) -> anyhow::Result<()> {
             .filter_map(|n| Theme::load(n, user_dir.as_deref(), false).ok())
             .collect()
     };
+    Ok((theme, themes))
+}
+
+pub fn run(a: &Args) -> anyhow::Result<()> {
+    let (theme, themes) = load_themes(&a.theme)?;
     let scene = Scene::load(&a.scene)?;
     let period = match a.frame_period {
         None => scene.frame_period,
@@ -75,7 +82,7 @@ pub fn run(a: &Args) -> anyhow::Result<()> {
     };
     let cl = interactive_loop(scene, a.seed, AcquireConfig::default())?;
     let mfd = cl.acq.config().mfd;
-    let truecolor = truecolor_from_colorterm(env("COLORTERM").as_deref());
+    let truecolor = truecolor_from_colorterm(std::env::var("COLORTERM").ok().as_deref());
     let mode = match a.render {
         Render::Halfblock => RenderMode::HalfBlock,
         Render::Braille => RenderMode::BRAILLE,

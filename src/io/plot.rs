@@ -250,24 +250,8 @@ pub fn image_pair(
     with_backend(path, (1000, 520), |r| draw!(r), |r| draw!(r))
 }
 
-/// A compact inferno-like ramp (black → purple → orange → pale yellow).
+/// The inferno colormap of the interface, as a plotters colour.
 fn inferno(t: f64) -> RGBColor {
-    const STOPS: [(f64, [f64; 3]); 5] = [
-        (0.0, [0.0, 0.0, 4.0]),
-        (0.25, [87.0, 16.0, 110.0]),
-        (0.5, [188.0, 55.0, 84.0]),
-        (0.75, [249.0, 142.0, 9.0]),
-        (1.0, [252.0, 255.0, 164.0]),
-    ];
-    let t = t.clamp(0.0, 1.0);
-    let k = STOPS
-        .iter()
-        .rposition(|s| s.0 <= t)
-        .unwrap_or(0)
-        .min(STOPS.len() - 2);
-    let (t0, a) = STOPS[k];
-    let (t1, b) = STOPS[k + 1];
-    let f = (t - t0) / (t1 - t0);
-    let c = |i: usize| (a[i] + f * (b[i] - a[i])).round() as u8;
-    RGBColor(c(0), c(1), c(2))
+    let (r, g, b) = crate::tui::colormap::Colormap::Inferno.rgb(t.clamp(0.0, 1.0) as f32);
+    RGBColor(r, g, b)
 }
