@@ -203,3 +203,84 @@ fn bad_settings_are_refused_with_the_field_named() {
     });
     assert!(err.to_string().contains("cycle"), "{err}");
 }
+
+/// The interface's link onto the runtime (`tui::live`, what `run` uses):
+/// a slow interface skips frames (counted) but the telemetry and the
+/// recording have every one, the updates it gets are in order with the
+/// runtime's counters, pause holds the camera and the same seed gives the
+/// closed loop's telemetry.
+#[test]
+fn live_interface_skips_frames_but_the_recording_has_every_one() {
+    use smfcouple::io::record::{Recorder, TELEMETRY_FILE};
+    use smfcouple::runtime::Counters;
+    use smfcouple::tui::driver::Control;
+    use smfcouple::tui::live::Live;
+    use std::time::Duration;
+    let scene = Scene::preset("single").unwrap();
+    let n = 120;
+    let expected = ClosedLoop::new(
+        scene.clone(),
+        4,
+        AcquireConfig::default(),
+        Script::default(),
+    )
+    .unwrap()
+    .run(n);
+    let dir = tempfile::tempdir().unwrap();
+    let rec = Recorder::create(dir.path(), Default::default()).unwrap();
+    let sim = Simulator::new(scene, 4).unwrap();
+    let live = Live::start(
+        sim,
+        RuntimeConfig {
+            frames: n,
+            recorder: Some(rec),
+            ..RuntimeConfig::default()
+        },
+    )
+    .unwrap();
+    let control = live.control().unwrap();
+    let counters = live.counters().unwrap();
+    let mut seen = Vec::new();
+    let mut last_stats = None;
+    // A slow interface: 3 ms per update against sub-millisecond frames.
+    while let Ok(u) = live.link.updates.recv() {
+        assert_eq!(u.telemetry.frame, u.snapshot.frame);
+        assert!(u.stats.processed > u.snapshot.frame);
+        seen.push(u.snapshot.frame);
+        last_stats = Some(u.stats);
+        std::thread::sleep(Duration::from_millis(3));
+        if seen.len() == 5 {
+            // Paused: no new frame is made (one may be on its way).
+            control.pause(true);
+            std::thread::sleep(Duration::from_millis(100));
+            let a = Counters::get(&counters.produced);
+            std::thread::sleep(Duration::from_millis(200));
+            assert_eq!(Counters::get(&counters.produced), a, "paused");
+            live.link.control.send(Control::Pause(false)).unwrap();
+        }
+    }
+    let stats = last_stats.unwrap();
+    let rep = live.finish().unwrap();
+    assert_eq!(rep.produced, n as u64);
+    assert_eq!(rep.processed, n as u64);
+    assert_eq!(rep.telemetry_rows, n as u64);
+    assert!(seen.windows(2).all(|w| w[0] < w[1]), "in order: {seen:?}");
+    assert!(seen.len() < n, "the slow interface skipped frames");
+    assert!(stats.display_dropped > 0);
+    assert_eq!(rep.shown as usize, seen.len());
+    // Every frame recorded, and its telemetry is the closed loop's.
+    let files = std::fs::read_dir(dir.path())
+        .unwrap()
+        .filter(|e| {
+            e.as_ref()
+                .unwrap()
+                .file_name()
+                .to_string_lossy()
+                .ends_with(".fits")
+        })
+        .count();
+    assert_eq!(files, n);
+    let csv_text = std::fs::read_to_string(dir.path().join(TELEMETRY_FILE)).unwrap();
+    let lines: Vec<&str> = csv_text.lines().skip(1).collect();
+    assert_eq!(lines, csv(&expected));
+}

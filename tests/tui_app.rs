@@ -536,3 +536,58 @@ fn theme_key_cycles_the_themes() {
     assert_eq!(r.app.theme.name, "default");
     assert!(r.app.messages.back().unwrap().1.contains("theme: default"));
 }
+
+/// The stage link lost while holding: the footer shows the alarm (what
+/// happened, that nothing moves, that the loop comes back by itself), the
+/// panel says DOWN and the phase is safe with the reason; once the link is
+/// back the alarm goes and the loop resumes.
+#[test]
+fn stage_link_alarm_while_down_and_gone_when_back() {
+    use smfcouple::core::acquire::Command;
+    let mut r = Rig::new(RenderMode::HalfBlock);
+    r.step(3);
+    r.press(enter());
+    r.step(2);
+    r.press(enter());
+    r.step_until(400, |p| *p == Phase::Holding);
+    let why = "stage link to tcp://127.0.0.1:7001 lost: connection refused";
+    for (l, m) in messages(&r.cl.command(Command::StageLinkDown(why.into()))) {
+        r.app.push_message(l, m);
+    }
+    r.step(1);
+    let s = r.app.snapshot.clone().unwrap();
+    assert!(!s.stage_link_up);
+    assert_eq!(s.phase, Phase::Safe(format!("stage link down: {why}")));
+    assert_eq!(s.velocity, smfcouple::core::frame::Point::default());
+    let alarm = layout::stage_alarm(&r.app).unwrap();
+    assert_eq!(
+        alarm,
+        format!("STAGE LINK DOWN · no motion until it is back · {why}")
+    );
+    let buf = r.draw();
+    let text = buffer_text(&buf);
+    assert!(text.contains(&alarm));
+    assert!(text.contains("stage link DOWN"));
+    // The alarm line: bold, reversed, the theme's error colour.
+    let y = H - 2;
+    let cell = &buf[(2, y)];
+    assert_eq!(cell.fg, Theme::default().slots.error);
+    assert!(cell.modifier.contains(ratatui::style::Modifier::REVERSED));
+    assert!(cell.modifier.contains(ratatui::style::Modifier::BOLD));
+    snap("stage_link_alarm", &buf);
+
+    for (l, m) in messages(&r.cl.command(Command::StageLinkUp)) {
+        r.app.push_message(l, m);
+    }
+    r.step(1);
+    assert!(layout::stage_alarm(&r.app).is_none());
+    let text = buffer_text(&r.draw());
+    assert!(!text.contains("STAGE LINK DOWN"));
+    assert!(
+        r.app
+            .messages
+            .iter()
+            .any(|(_, m)| m == "stage link restored: loop resumed")
+    );
+    r.step_until(200, |p| *p == Phase::Holding);
+}

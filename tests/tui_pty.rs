@@ -246,3 +246,124 @@ fn too_small_terminal_shows_the_message() {
         std::thread::sleep(Duration::from_millis(50));
     }
 }
+
+/// A `stage-server` process on loopback (frame-time clock), its address.
+fn stage_server(listen: &str, start: Option<&str>) -> (std::process::Child, String) {
+    use std::io::BufRead;
+    let mut cmd = std::process::Command::new(env!("CARGO_BIN_EXE_smfcouple"));
+    cmd.args(["stage-server", "--listen", listen, "--clock", "client"]);
+    if let Some(p) = start {
+        cmd.args(["--start", p]);
+    }
+    let mut child = cmd
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let mut line = String::new();
+    std::io::BufReader::new(child.stdout.take().unwrap())
+        .read_line(&mut line)
+        .unwrap();
+    let addr = line.trim().rsplit(' ').next().unwrap().to_string();
+    (child, addr)
+}
+
+/// The panel's "fiber    (x, y)" as "x,y".
+fn fiber_on_screen(screen: &str) -> Option<String> {
+    let l = screen.lines().find(|l| l.contains("fiber    ("))?;
+    let inside = l.split('(').nth(1)?.split(')').next()?;
+    Some(inside.replace(' ', ""))
+}
+
+/// `run --stage tcp://…`: the interface over a stage server in its own
+/// process. Killing the server while holding puts the alarm on the screen
+/// and the sequence in the safe state; a server restarted on the same port
+/// (where the stage was left) brings the loop back to holding without a
+/// new acquisition.
+#[test]
+fn run_over_a_stage_server_alarms_when_it_dies_and_resumes() {
+    let (mut server, addr) = stage_server("127.0.0.1:0", None);
+    let url = format!("tcp://{addr}");
+    let mut p = Pty::spawn(&[
+        "run",
+        "--seed",
+        "1",
+        "--frame-period",
+        "0.02",
+        "--stage",
+        &url,
+        "--stage-timeout-ms",
+        "500",
+    ]);
+    let long = Duration::from_secs(120);
+    p.wait_for("candidate list", long, |s| {
+        state_is(s, "detecting") && s.contains(">  0 (")
+    });
+    p.send(b"\r");
+    p.wait_for("target selected", long, |s| state_is(s, "target selected"));
+    p.send(b"\r");
+    p.wait_for("holding", long, |s| state_is(s, "holding"));
+    assert!(p.screen().contains("stage link up"), "{}", p.screen());
+    assert!(!p.screen().contains("STAGE LINK DOWN"));
+
+    server.kill().unwrap();
+    server.wait().unwrap();
+    p.wait_for("the alarm", long, |s| {
+        s.contains("STAGE LINK DOWN · no motion until it is back") && state_is(s, "safe")
+    });
+    assert!(p.screen().contains("stage link DOWN"), "{}", p.screen());
+    let at = fiber_on_screen(&p.screen()).expect("the fiber position on the panel");
+
+    let (mut again, addr2) = stage_server(&addr, Some(&at));
+    assert_eq!(addr2, addr);
+    p.wait_for("the link back", long, |s| {
+        s.contains("stage link up") && !s.contains("STAGE LINK DOWN")
+    });
+    p.wait_for("holding again", long, |s| state_is(s, "holding"));
+    p.send(b"q");
+    let status = p.wait_exit(Duration::from_secs(30));
+    assert!(status.success(), "{status:?}");
+    again.kill().unwrap();
+    again.wait().unwrap();
+}
+
+/// A kill from outside (SIGTERM, or SIGHUP when the SSH session drops)
+/// ends the interface as `q` does: terminal restored, stage stopped, and
+/// the reason on stderr with a failing exit status.
+#[test]
+fn sigterm_restores_the_terminal_and_says_why() {
+    for sig in ["-TERM", "-HUP"] {
+        let mut p = Pty::spawn(&["run", "--frame-period", "0.05"]);
+        p.wait_for("first frame", Duration::from_secs(60), |s| {
+            state_is(s, "detecting")
+        });
+        assert!(p.parser.lock().unwrap().screen().alternate_screen());
+        let pid = p.child.process_id().unwrap().to_string();
+        let ok = std::process::Command::new("kill")
+            .args([sig, &pid])
+            .status()
+            .unwrap();
+        assert!(ok.success());
+        let status = p.wait_exit(Duration::from_secs(30));
+        assert!(!status.success(), "{sig}: {status:?}");
+        std::thread::sleep(Duration::from_millis(200));
+        let parser = p.parser.lock().unwrap();
+        let screen = parser.screen();
+        assert!(
+            !screen.alternate_screen(),
+            "{sig}: left the alternate screen"
+        );
+        assert!(!screen.hide_cursor(), "{sig}: cursor shown again");
+        assert_eq!(
+            screen.mouse_protocol_mode(),
+            vt100::MouseProtocolMode::None,
+            "{sig}: mouse reporting off"
+        );
+        let name = &format!("SIG{}", &sig[1..]);
+        assert!(
+            screen.contents().contains(&format!("stopped by {name}")),
+            "{sig}: {}",
+            screen.contents()
+        );
+    }
+}

@@ -22,11 +22,9 @@ use crate::io::archive::Archive;
 use crate::io::fits::{HeaderKey, KeyValue, PixelType, WriteOptions, read_frame_keys};
 use crate::io::record::Recorder;
 use crate::io::telemetry::TelemetryWriter;
-use crate::runtime::stage::LinkTimeouts;
 use crate::runtime::{Runtime, RuntimeConfig, Source, StageLink, spawn_counting_display};
 use serde::{Deserialize, Serialize};
 use std::path::PathBuf;
-use std::time::Duration;
 
 #[derive(clap::Args, Debug)]
 pub struct Args {
@@ -245,16 +243,7 @@ pub fn build(a: &Args) -> anyhow::Result<ClosedLoop> {
 /// Run the simulator through the runtime's tasks.
 fn execute_runtime(a: &Args) -> anyhow::Result<Outcome> {
     let cl = build(a)?;
-    let stage = match &a.stage {
-        None => StageLink::InProcess,
-        Some(addr) => StageLink::Tcp {
-            addr: addr.clone(),
-            timeouts: LinkTimeouts {
-                request: Duration::from_millis(a.stage_timeout_ms.max(1)),
-                ..LinkTimeouts::default()
-            },
-        },
-    };
+    let stage = StageLink::from_option(a.stage.as_deref(), a.stage_timeout_ms);
     let cfg = RuntimeConfig {
         frames: a.frames,
         paced_hz: a.paced_hz,

@@ -4,12 +4,14 @@
 
 use crate::core::acquire::AcquireConfig;
 use crate::core::sim::scene::Scene;
+use crate::core::sim::simulator::Simulator;
+use crate::runtime::{RuntimeConfig, StageLink};
 use crate::tui::app::App;
 use crate::tui::colormap::truecolor_from_colorterm;
-use crate::tui::driver::{Driver, Link, interactive_loop};
+use crate::tui::driver::operator_script;
 use crate::tui::image_view::RenderMode;
+use crate::tui::live::Live;
 use crate::tui::theme::{Theme, no_color_requested, user_theme_dir};
-use std::time::Duration;
 
 #[derive(clap::Args, Debug, Clone)]
 pub struct Args {
@@ -33,6 +35,14 @@ pub struct Args {
     /// and the telemetry CSV here.
     #[arg(long, value_name = "DIR")]
     pub record: Option<std::path::PathBuf>,
+    /// The fiber stage: `tcp://HOST:PORT` for a `stage-server`; default
+    /// the simulator's own stage. The panel shows the link, and an alarm
+    /// when it is down (no motion is commanded until it is back).
+    #[arg(long, value_name = "tcp://HOST:PORT")]
+    pub stage: Option<String>,
+    /// Stage link timeout for one request, milliseconds.
+    #[arg(long, default_value_t = 50)]
+    pub stage_timeout_ms: u64,
 }
 
 impl Default for Args {
@@ -44,6 +54,8 @@ impl Default for Args {
             render: Render::Halfblock,
             frame_period: None,
             record: None,
+            stage: None,
+            stage_timeout_ms: 50,
         }
     }
 }
@@ -80,8 +92,33 @@ pub fn run(a: &Args) -> anyhow::Result<()> {
         Some(p) if p.is_finite() && p >= 0.0 => p,
         Some(p) => anyhow::bail!("--frame-period is a time in seconds (0 or more), got {p}"),
     };
-    let cl = interactive_loop(scene, a.seed, AcquireConfig::default())?;
-    let mfd = cl.acq.config().mfd;
+    let stage = StageLink::from_option(a.stage.as_deref(), a.stage_timeout_ms);
+    let sim = Simulator::new(scene, a.seed)?;
+    let recorder = match &a.record {
+        None => None,
+        Some(dir) => {
+            let opts = crate::io::fits::WriteOptions {
+                extra_keys: crate::commands::simulate::scene_keys(sim.scene()),
+                ..Default::default()
+            };
+            Some(crate::io::record::Recorder::create(dir, opts)?)
+        }
+    };
+    let cfg = RuntimeConfig {
+        frames: usize::MAX,
+        paced_hz: (period > 0.0).then(|| 1.0 / period),
+        // The in-process plant answers each frame before the next, as the
+        // closed loop does; a stage server is a real device: the camera
+        // free-runs and commands act when they arrive.
+        lockstep: matches!(stage, StageLink::InProcess),
+        acquire: AcquireConfig::default(),
+        script: operator_script(),
+        stage,
+        keep_rows: false,
+        recorder,
+        ..RuntimeConfig::default()
+    };
+    let mfd = cfg.acquire.mfd;
     let truecolor = truecolor_from_colorterm(std::env::var("COLORTERM").ok().as_deref());
     let mode = match a.render {
         Render::Halfblock => RenderMode::HalfBlock,
@@ -90,56 +127,11 @@ pub fn run(a: &Args) -> anyhow::Result<()> {
     let mut app = App::new(theme, truecolor, mode);
     app.themes = themes;
     app.mfd = mfd;
-    let keys = crate::commands::simulate::scene_keys(cl.sim.scene());
-    let mut driver = Driver::spawn(cl, Duration::from_secs_f64(period));
-    let result = match &a.record {
-        None => crate::tui::terminal::run(app, &driver.link),
-        Some(dir) => {
-            let opts = crate::io::fits::WriteOptions {
-                extra_keys: keys,
-                ..Default::default()
-            };
-            let rec = crate::io::record::Recorder::create(dir, opts)?;
-            let (link, relay) = recording_relay(&mut driver.link, rec);
-            let r = crate::tui::terminal::run(app, &link);
-            drop(link);
-            driver.stop();
-            if let Ok(Err(e)) = relay.join() {
-                eprintln!("smfcouple: recording stopped: {e}");
-            }
-            r
-        }
-    };
-    driver.stop();
-    Ok(result?)
-}
-
-/// A thread between the frame source and the interface that records every
-/// update it passes on (frames the source dropped for a slow display are
-/// not recorded: they are counted in the panel).
-fn recording_relay(
-    source: &mut Link,
-    mut rec: crate::io::record::Recorder,
-) -> (
-    Link,
-    std::thread::JoinHandle<Result<(), crate::io::record::RecordError>>,
-) {
-    let (tx, rx) = std::sync::mpsc::sync_channel(Driver::QUEUE);
-    let (_, idle) = std::sync::mpsc::sync_channel(0);
-    let updates = std::mem::replace(&mut source.updates, idle);
-    let relay = std::thread::spawn(move || {
-        for u in updates {
-            rec.record(&u.frame, &u.telemetry)?;
-            match tx.try_send(u) {
-                Ok(()) | Err(std::sync::mpsc::TrySendError::Full(_)) => {}
-                Err(std::sync::mpsc::TrySendError::Disconnected(_)) => break,
-            }
-        }
-        rec.finish()
-    });
-    let link = Link {
-        updates: rx,
-        control: source.control.clone(),
-    };
-    (link, relay)
+    let live = Live::start(sim, cfg)?;
+    let result = crate::tui::terminal::run(app, &live.link);
+    // The run ends either way: the stage stops, the recording is closed.
+    let finished = live.finish();
+    result?;
+    finished?;
+    Ok(())
 }

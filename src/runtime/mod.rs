@@ -59,9 +59,10 @@ use crate::core::frame::{Frame, Point};
 use crate::core::sim::simulator::Simulator;
 use crate::core::sim::stage::{StageModel, StageParams};
 use crate::core::telemetry::{Telemetry, TelemetryRow};
+use crate::io::record::{RecordError, Recorder};
 use crate::io::telemetry::{TelemetryError, TelemetryWriter};
 use stage::{InProcessStage, LinkTimeouts, ModelStage, Stage, StageError, TcpStage};
-use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 use tokio::sync::{mpsc, oneshot, watch};
@@ -76,6 +77,8 @@ pub struct Counters {
     pub processed: AtomicU64,
     /// Views the interface drew (it may skip frames).
     pub shown: AtomicU64,
+    /// Frames the interface's queue had no room for (it was behind).
+    pub display_dropped: AtomicU64,
     /// Telemetry rows written.
     pub telemetry: AtomicU64,
     /// Stage commands issued.
@@ -115,6 +118,24 @@ pub enum StageLink {
     },
 }
 
+impl StageLink {
+    /// The link a `--stage` option names: `None` for the simulator's own
+    /// stage, else a `tcp://HOST:PORT` server with this request timeout
+    /// (and the default heartbeat and retry periods).
+    pub fn from_option(addr: Option<&str>, request_timeout_ms: u64) -> StageLink {
+        match addr {
+            None => StageLink::InProcess,
+            Some(addr) => StageLink::Tcp {
+                addr: addr.to_string(),
+                timeouts: LinkTimeouts {
+                    request: Duration::from_millis(request_timeout_ms.max(1)),
+                    ..LinkTimeouts::default()
+                },
+            },
+        }
+    }
+}
+
 /// How a run is set up.
 pub struct RuntimeConfig {
     /// Frames the source makes.
@@ -134,6 +155,13 @@ pub struct RuntimeConfig {
     pub keep_rows: bool,
     /// Stream the rows to a file as well.
     pub telemetry: Option<TelemetryWriter>,
+    /// Record every frame and its row (FITS + CSV) as well.
+    pub recorder: Option<Recorder>,
+    /// Give the interface every processed frame with its row and
+    /// messages through a queue of this many ([`Runtime::observed`]); when
+    /// the queue is full the frame is skipped for the interface (counted in
+    /// `display_dropped`), never for the telemetry.
+    pub observe: Option<usize>,
 }
 
 impl Default for RuntimeConfig {
@@ -148,6 +176,8 @@ impl Default for RuntimeConfig {
             stage: StageLink::InProcess,
             keep_rows: true,
             telemetry: None,
+            recorder: None,
+            observe: None,
         }
     }
 }
@@ -159,6 +189,41 @@ pub struct View {
     pub snapshot: Snapshot,
 }
 
+/// One processed frame for an interface that wants them all: the frame,
+/// the state after it, its telemetry row and the core's messages since
+/// the previous frame it was given.
+#[derive(Clone, Debug)]
+pub struct Observed {
+    pub frame: Arc<Frame>,
+    pub snapshot: Snapshot,
+    pub row: TelemetryRow,
+    pub messages: Vec<(Level, String)>,
+}
+
+/// The interface's hold on the source: pause it, or end the run (the
+/// source stops making frames, everything downstream drains, the stage is
+/// stopped).
+#[derive(Debug, Default)]
+pub struct SourceControl {
+    paused: AtomicBool,
+    stop: AtomicBool,
+}
+
+impl SourceControl {
+    pub fn pause(&self, paused: bool) {
+        self.paused.store(paused, Ordering::SeqCst);
+    }
+    pub fn paused(&self) -> bool {
+        self.paused.load(Ordering::SeqCst)
+    }
+    pub fn stop(&self) {
+        self.stop.store(true, Ordering::SeqCst);
+    }
+    pub fn stopped(&self) -> bool {
+        self.stop.load(Ordering::SeqCst)
+    }
+}
+
 #[derive(Debug, thiserror::Error)]
 pub enum RuntimeError {
     #[error(transparent)]
@@ -167,6 +232,8 @@ pub enum RuntimeError {
     Stage(#[from] StageError),
     #[error(transparent)]
     Telemetry(#[from] TelemetryError),
+    #[error(transparent)]
+    Record(#[from] RecordError),
     #[error("runtime setting '{field}' is {value}: {expected}")]
     Setting {
         field: &'static str,
@@ -225,6 +292,10 @@ pub struct Runtime {
     pub commands: mpsc::UnboundedSender<Command>,
     /// The newest view.
     pub display: watch::Receiver<Option<Arc<View>>>,
+    /// Every processed frame, when asked for with `RuntimeConfig::observe`.
+    pub observed: Option<std::sync::mpsc::Receiver<Observed>>,
+    /// Pause or end the run.
+    pub control: Arc<SourceControl>,
     pub counters: Arc<Counters>,
     join: JoinHandle<Result<RunReport, RuntimeError>>,
 }
@@ -317,11 +388,19 @@ impl Runtime {
 
         let counters = Arc::new(Counters::default());
         let (frame_tx, frame_rx) = mpsc::channel::<Timed>(cfg.capacity);
-        let (tele_tx, tele_rx) = mpsc::channel::<(Arc<Frame>, Snapshot)>(cfg.capacity);
+        let (tele_tx, tele_rx) = mpsc::channel::<ToTelemetry>(cfg.capacity);
         let (cmd_tx, cmd_rx) = mpsc::unbounded_channel::<Command>();
         let (plant_tx, plant_rx) = mpsc::unbounded_channel::<PlantUpdate>();
         let (stage_tx, stage_rx) = mpsc::channel::<StageRequest>(64);
         let (view_tx, view_rx) = watch::channel::<Option<Arc<View>>>(None);
+        let (observe_tx, observed) = match cfg.observe {
+            Some(n) => {
+                let (tx, rx) = std::sync::mpsc::sync_channel::<Observed>(n.max(1));
+                (Some(tx), Some(rx))
+            }
+            None => (None, None),
+        };
+        let control = Arc::new(SourceControl::default());
 
         // The plant: shared between the source (steps it) and the
         // in-process stage (commands it); never locked across an await.
@@ -382,8 +461,9 @@ impl Runtime {
         };
         let c = counters.clone();
         let stx = stage_tx.clone();
+        let ctl = control.clone();
         let source_task = tokio::task::spawn_blocking(move || {
-            source_loop(src, source_cfg, frame_tx, plant_rx, stx, c)
+            source_loop(src, source_cfg, frame_tx, plant_rx, stx, c, ctl)
         });
 
         let core_task = tokio::spawn(core_loop(
@@ -401,8 +481,12 @@ impl Runtime {
         let tele_task = tokio::spawn(telemetry_loop(
             telemetry,
             tele_rx,
-            cfg.telemetry.take(),
-            cfg.keep_rows,
+            Outputs {
+                writer: cfg.telemetry.take(),
+                recorder: cfg.recorder.take(),
+                observe: observe_tx,
+                keep: cfg.keep_rows,
+            },
             counters.clone(),
         ));
         let c = counters.clone();
@@ -438,6 +522,8 @@ impl Runtime {
         Ok(Runtime {
             commands: cmd_tx,
             display: view_rx,
+            observed,
+            control,
             counters,
             join,
         })
@@ -490,6 +576,7 @@ fn source_loop(
     mut plant_rx: mpsc::UnboundedReceiver<PlantUpdate>,
     stage_tx: mpsc::Sender<StageRequest>,
     counters: Arc<Counters>,
+    control: Arc<SourceControl>,
 ) -> SourceReport {
     let mut rep = SourceReport::default();
     let mut start = Instant::now();
@@ -497,6 +584,17 @@ fn source_loop(
     let period = cfg.paced_hz.map(|hz| Duration::from_secs_f64(1.0 / hz));
     let mut refs = None;
     for k in 0..cfg.frames {
+        if control.paused() {
+            while control.paused() && !control.stopped() {
+                std::thread::sleep(Duration::from_millis(10));
+            }
+            // The camera restarts on its schedule from now, not in a burst.
+            start = Instant::now();
+            anchor = k;
+        }
+        if control.stopped() {
+            break;
+        }
         if let Some(p) = period {
             let due = start + p * (k - anchor) as u32;
             let now = Instant::now();
@@ -585,7 +683,7 @@ async fn core_loop(
     mut cmd_rx: mpsc::UnboundedReceiver<Command>,
     stage_tx: mpsc::Sender<StageRequest>,
     plant_tx: mpsc::UnboundedSender<PlantUpdate>,
-    tele_tx: mpsc::Sender<(Arc<Frame>, Snapshot)>,
+    tele_tx: mpsc::Sender<ToTelemetry>,
     view_tx: watch::Sender<Option<Arc<View>>>,
     counters: Arc<Counters>,
 ) -> CoreReport {
@@ -594,6 +692,8 @@ async fn core_loop(
     let mut link_down: Option<String> = None;
     let mut last_frame = 0u64;
     let mut cmd_open = true;
+    // Messages already passed on with a frame.
+    let mut passed = 0usize;
     loop {
         tokio::select! {
             biased;
@@ -645,7 +745,12 @@ async fn core_loop(
                     frame: frame.clone(),
                     snapshot: snap.clone(),
                 })));
-                if tele_tx.send((frame, snap)).await.is_err() {
+                let news = messages[passed..]
+                    .iter()
+                    .map(|m| (m.level, m.text.clone()))
+                    .collect();
+                passed = messages.len();
+                if tele_tx.send((frame, snap, news)).await.is_err() {
                     break;
                 }
             }
@@ -803,33 +908,76 @@ async fn reconnect<S: Stage>(stage: &mut S, cmd_tx: &mpsc::UnboundedSender<Comma
     }
 }
 
+/// A processed frame on its way to the telemetry: the frame, the state
+/// after it and the core's messages since the previous frame.
+type ToTelemetry = (Arc<Frame>, Snapshot, Vec<(Level, String)>);
+
+/// Where the telemetry task sends each frame's row.
+struct Outputs {
+    writer: Option<TelemetryWriter>,
+    recorder: Option<Recorder>,
+    observe: Option<std::sync::mpsc::SyncSender<Observed>>,
+    keep: bool,
+}
+
 async fn telemetry_loop(
     mut telemetry: Telemetry,
-    mut rx: mpsc::Receiver<(Arc<Frame>, Snapshot)>,
-    mut writer: Option<TelemetryWriter>,
-    keep: bool,
+    mut rx: mpsc::Receiver<ToTelemetry>,
+    mut out: Outputs,
     counters: Arc<Counters>,
 ) -> Result<Vec<TelemetryRow>, RuntimeError> {
     let mut rows = Vec::new();
-    let mut err = None;
-    while let Some((frame, snap)) = rx.recv().await {
+    let mut err: Option<RuntimeError> = None;
+    // Messages of frames the interface had no room for go with the next.
+    let mut unsent: Vec<(Level, String)> = Vec::new();
+    while let Some((frame, snap, news)) = rx.recv().await {
         let row = telemetry.row(&frame, &snap);
-        if let Some(w) = writer.as_mut()
-            && err.is_none()
-            && let Err(e) = w.write(&row)
-        {
-            err = Some(e);
+        if err.is_none() {
+            if let Some(w) = out.writer.as_mut()
+                && let Err(e) = w.write(&row)
+            {
+                err = Some(e.into());
+            }
+            // A FITS write takes about a millisecond: short enough to do
+            // here, and the rows stay in frame order.
+            if let Some(r) = out.recorder.as_mut()
+                && let Err(e) = r.record(&frame, &row)
+            {
+                err = Some(e.into());
+            }
+        }
+        if let Some(tx) = out.observe.as_ref() {
+            unsent.extend(news);
+            let o = Observed {
+                frame: frame.clone(),
+                snapshot: snap,
+                row: row.clone(),
+                messages: std::mem::take(&mut unsent),
+            };
+            match tx.try_send(o) {
+                Ok(()) => {
+                    counters.shown.fetch_add(1, Ordering::SeqCst);
+                }
+                Err(std::sync::mpsc::TrySendError::Full(o)) => {
+                    counters.display_dropped.fetch_add(1, Ordering::SeqCst);
+                    unsent = o.messages;
+                }
+                Err(std::sync::mpsc::TrySendError::Disconnected(_)) => out.observe = None,
+            }
         }
         counters.telemetry.fetch_add(1, Ordering::SeqCst);
-        if keep {
+        if out.keep {
             rows.push(row);
         }
     }
     if let Some(e) = err {
-        return Err(e.into());
+        return Err(e);
     }
-    if let Some(w) = writer {
+    if let Some(w) = out.writer {
         w.finish()?;
+    }
+    if let Some(r) = out.recorder {
+        r.finish()?;
     }
     Ok(rows)
 }

@@ -134,7 +134,13 @@ fn draw_image(app: &mut App, area: Rect, buf: &mut Buffer) {
 fn footer(app: &App, area: Rect, buf: &mut Buffer) {
     let s = &app.theme.slots;
     let [msg, hints] = Layout::vertical([Constraint::Length(1), Constraint::Length(1)]).areas(area);
-    if let Some((level, text)) = app.messages.back() {
+    if let Some(alarm) = stage_alarm(app) {
+        // Reversed as well as coloured, so it stands out in monochrome.
+        let style = Style::default()
+            .fg(s.error)
+            .add_modifier(Modifier::BOLD | Modifier::REVERSED);
+        Paragraph::new(Span::styled(format!(" {alarm} "), style)).render(msg, buf);
+    } else if let Some((level, text)) = app.messages.back() {
         let fg = match level {
             Level::Info => s.text,
             Level::Warn => s.warning,
@@ -156,6 +162,27 @@ fn footer(app: &App, area: Rect, buf: &mut Buffer) {
         ));
     }
     Paragraph::new(Line::from(spans)).render(hints, buf);
+}
+
+/// The alarm line while the stage link is down: what happened and what
+/// the tool does about it (the core commands no motion until the link is
+/// back, then resumes the loop by itself).
+pub fn stage_alarm(app: &App) -> Option<String> {
+    let snap = app.snapshot.as_ref()?;
+    if snap.stage_link_up {
+        return None;
+    }
+    let why = match &snap.phase {
+        crate::core::acquire::Phase::Safe(r) => {
+            r.strip_prefix("stage link down: ").map(str::to_string)
+        }
+        _ => None,
+    };
+    Some(match why {
+        // The essentials first: a narrow terminal cuts the reason.
+        Some(why) => format!("STAGE LINK DOWN · no motion until it is back · {why}"),
+        None => "STAGE LINK DOWN · no motion commanded · reconnecting".to_string(),
+    })
 }
 
 /// The help overlay: one line per key-table row.

@@ -14,8 +14,9 @@
 //!
 //! The application on top: [`app`] (state, keys and clicks in, requests
 //! out), [`keys`] (the one key table), [`layout`], [`panel`] and
-//! [`charts`] (the screen), [`driver`] (the frame source behind two
-//! channels), [`terminal`] (raw mode, events, restore) and [`measure`]
+//! [`charts`] (the screen), [`driver`] (the frame source's contract: two
+//! channels), [`live`] (the runtime's tasks behind them), [`replay`] (a
+//! recording behind them), [`terminal`] (raw mode, events, restore) and [`measure`]
 //! (draw time and bytes per frame for `bench`).
 //!
 //! A frame is drawn in three steps, each reusable: [`stretch::LevelMap`]
@@ -33,6 +34,7 @@ pub mod driver;
 pub mod image_view;
 pub mod keys;
 pub mod layout;
+pub mod live;
 pub mod measure;
 pub mod overlay;
 pub mod panel;

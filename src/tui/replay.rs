@@ -128,7 +128,7 @@ impl ReplayDriver {
         playing: bool,
         problems: Vec<String>,
     ) -> ReplayDriver {
-        let (utx, urx) = mpsc::sync_channel(crate::tui::driver::Driver::QUEUE);
+        let (utx, urx) = mpsc::sync_channel(crate::tui::driver::QUEUE);
         let (ctx, crx) = mpsc::channel();
         let mut r = Replayer {
             source,

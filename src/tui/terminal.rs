@@ -1,6 +1,8 @@
 //! The terminal shell around the interface: raw mode, the alternate
 //! screen and mouse capture on entry, and the terminal restored on every
-//! way out (normal return, error, and panic through a panic hook). The
+//! way out (normal return, error, panic through a panic hook, and
+//! SIGTERM, SIGHUP — the SSH session dropped — or SIGINT from outside,
+//! which end the run as `q` does: the stage is stopped). The
 //! event loop reads keys, clicks and resizes, takes the driver's updates
 //! (all of them, for the charts) and draws only when something changed,
 //! new camera frames at most [`MAX_FPS`] times a second, each draw inside
@@ -30,6 +32,38 @@ pub const MAX_FPS: f64 = 30.0;
 /// Set by the panic hook: a thread panicked and the terminal was restored,
 /// so the event loop must not draw again.
 static PANICKED: AtomicBool = AtomicBool::new(false);
+
+/// The signals that end the interface cleanly, with their names.
+const STOP_SIGNALS: [(i32, &str); 3] = [
+    (signal_hook::consts::SIGTERM, "SIGTERM"),
+    (signal_hook::consts::SIGHUP, "SIGHUP"),
+    (signal_hook::consts::SIGINT, "SIGINT"),
+];
+
+/// Flags raised by [`STOP_SIGNALS`] (registered once per process).
+fn stop_flags() -> &'static [(std::sync::Arc<AtomicBool>, &'static str)] {
+    static FLAGS: std::sync::OnceLock<Vec<(std::sync::Arc<AtomicBool>, &'static str)>> =
+        std::sync::OnceLock::new();
+    FLAGS.get_or_init(|| {
+        STOP_SIGNALS
+            .iter()
+            .filter_map(|&(sig, name)| {
+                let flag = std::sync::Arc::new(AtomicBool::new(false));
+                signal_hook::flag::register(sig, flag.clone())
+                    .ok()
+                    .map(|_| (flag, name))
+            })
+            .collect()
+    })
+}
+
+/// The first stop signal received, if any.
+fn stop_signal() -> Option<&'static str> {
+    stop_flags()
+        .iter()
+        .find(|(f, _)| f.load(Ordering::SeqCst))
+        .map(|(_, name)| *name)
+}
 
 /// Put the terminal back as it was (safe to call more than once).
 pub fn restore() {
@@ -89,6 +123,7 @@ impl Drop for Session {
 /// Run the interface on `link` until the operator quits (then
 /// [`Control::Quit`] is sent; the caller joins the source).
 pub fn run(mut app: App, link: &Link) -> io::Result<()> {
+    stop_flags();
     let mut session = Session::start()?;
     let min_image_gap = Duration::from_secs_f64(1.0 / MAX_FPS);
     let mut last_draw = Instant::now() - min_image_gap;
@@ -96,6 +131,12 @@ pub fn run(mut app: App, link: &Link) -> io::Result<()> {
         loop {
             if PANICKED.load(Ordering::SeqCst) {
                 return Err(io::Error::other("stopped after a panic"));
+            }
+            if let Some(sig) = stop_signal() {
+                let _ = link.control.send(Control::Quit);
+                return Err(io::Error::other(format!(
+                    "stopped by {sig}: the stage was told to stop"
+                )));
             }
             // Input first.
             let wait = if app.dirty {
