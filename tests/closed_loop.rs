@@ -274,6 +274,75 @@ fn threshold_keys_change_the_candidate_list_live() {
     acq.frame(&sim.step());
 }
 
+/// A fast camera: the candidate list is searched every
+/// `candidate_interval` (50 ms: every 50th 1 ms frame), at once after new
+/// detection settings, and on every frame at the default 50 ms frames;
+/// the target is followed on every frame in between, and the loop closes.
+#[test]
+fn fast_cameras_search_the_full_frame_at_the_candidate_interval() {
+    let mut scene = Scene::preset("single").unwrap();
+    scene.frame_period = 1e-3;
+    let mut sim = smfcouple::core::sim::simulator::Simulator::new(scene.clone(), 2).unwrap();
+    let mut acq = Acquisition::new(AcquireConfig {
+        frame_period: 1e-3,
+        ..AcquireConfig::default()
+    })
+    .unwrap();
+    // A list is new when any candidate moved: the star's centroid changes
+    // with the turbulence from frame to frame.
+    let key = |a: &Acquisition| {
+        a.snapshot()
+            .candidates
+            .iter()
+            .map(|b| (b.centroid.x.to_bits(), b.centroid.y.to_bits()))
+            .collect::<Vec<_>>()
+    };
+    let mut searched = Vec::new();
+    let mut last = Vec::new();
+    for k in 0..130u64 {
+        if k == 77 {
+            acq.command(Command::LowerThreshold);
+        }
+        acq.frame(&sim.step());
+        let now = key(&acq);
+        if now != last {
+            searched.push(k);
+            last = now;
+        }
+    }
+    assert_eq!(searched, vec![0, 50, 77, 127]);
+
+    // At 50 ms frames every frame is searched.
+    let mut sim = smfcouple::core::sim::simulator::Simulator::new(Scene::default(), 2).unwrap();
+    let mut acq = Acquisition::new(AcquireConfig::default()).unwrap();
+    let mut changes = 0;
+    let mut last = Vec::new();
+    for _ in 0..10 {
+        acq.frame(&sim.step());
+        let now = key(&acq);
+        changes += usize::from(now != last);
+        last = now;
+    }
+    assert_eq!(changes, 10);
+
+    // The whole sequence on 1 ms frames: selected, identified, aligning.
+    let mut cl = ClosedLoop::new(scene, 2, AcquireConfig::default(), Script::default()).unwrap();
+    let rows = cl.run(300);
+    assert!(
+        rows.iter()
+            .any(|r| r.state == "aligning" || r.state == "holding"),
+        "the loop closed"
+    );
+    let bad = AcquireConfig {
+        candidate_interval: -1.0,
+        ..AcquireConfig::default()
+    };
+    assert_eq!(
+        Acquisition::new(bad).unwrap_err().to_string(),
+        "acquisition setting 'candidate_interval' is -1: a time in seconds, 0 or more"
+    );
+}
+
 #[test]
 fn bad_settings_are_refused_with_the_field_named() {
     let cfg = AcquireConfig {

@@ -114,6 +114,12 @@ pub struct AcquireConfig {
     pub mfd: f64,
     /// Frame period used when frames carry no usable time, seconds.
     pub frame_period: f64,
+    /// Shortest time between two full-frame detections while the operator
+    /// chooses, seconds. The candidate list is for a person to read; at the
+    /// default 50 ms frames every frame is searched, a 1 kHz camera is
+    /// searched every 50th frame while the target is followed on every one
+    /// (the aperture centroid needs no search). 0: every frame.
+    pub candidate_interval: f64,
 }
 
 impl Default for AcquireConfig {
@@ -148,6 +154,7 @@ impl Default for AcquireConfig {
             target_point: TargetPoint::Centroid,
             mfd: 9.0,
             frame_period: 0.05,
+            candidate_interval: 0.05,
         }
     }
 }
@@ -321,6 +328,9 @@ pub struct Acquisition {
     /// The phase to return to when a safe state clears.
     resume: Option<Phase>,
     last_t: Option<f64>,
+    /// Time of the last full-frame detection; `None` asks for one on the
+    /// next frame (start, new detection settings, abort).
+    last_full_t: Option<f64>,
     /// The last hot-pixel-corrected frame (for commands between frames).
     last_image: Image,
     snapshot: Snapshot,
@@ -364,6 +374,12 @@ impl Acquisition {
             "frame_period",
             cfg.frame_period,
             "a positive time in seconds",
+        )?;
+        check(
+            cfg.candidate_interval >= 0.0 && cfg.candidate_interval.is_finite(),
+            "candidate_interval",
+            cfg.candidate_interval,
+            "a time in seconds, 0 or more",
         )?;
         check(
             cfg.threshold_step > 1.0,
@@ -411,6 +427,7 @@ impl Acquisition {
             in_lock: 0,
             resume: None,
             last_t: None,
+            last_full_t: None,
             last_image: Image::zeros((0, 0)),
             snapshot,
         })
@@ -437,6 +454,18 @@ impl Acquisition {
     /// Apply an operator command.
     pub fn command(&mut self, cmd: Command) -> Vec<Effect> {
         let mut fx = Vec::new();
+        if matches!(
+            cmd,
+            Command::RaiseThreshold
+                | Command::LowerThreshold
+                | Command::RaiseMinSigma
+                | Command::LowerMinSigma
+                | Command::RaiseMaxSigma
+                | Command::LowerMaxSigma
+        ) {
+            // New settings: the next frame is searched with them.
+            self.last_full_t = None;
+        }
         let p = &mut self.cfg.detect;
         match cmd {
             Command::RaiseThreshold => p.threshold *= self.cfg.threshold_step,
@@ -568,9 +597,20 @@ impl Acquisition {
         };
         let refs_lit = frame.meta.refs_on.unwrap_or(self.refs_on);
 
-        // Full detection while the operator chooses, and for the display.
-        let full = !self.is_closed_loop();
-        if full {
+        // Full detection while the operator chooses, and for the display, at
+        // most every `candidate_interval` (a relative 1e-9 absorbs the
+        // rounding of frame times k·period).
+        let choosing = !self.is_closed_loop();
+        let due = match self.last_full_t {
+            None => true,
+            Some(t0) => {
+                let gap = frame.meta.t - t0;
+                // Time going backwards (a new recording) also searches.
+                gap.is_nan() || gap < 0.0 || gap >= self.cfg.candidate_interval * (1.0 - 1e-9)
+            }
+        };
+        if choosing && (due || self.pending_select.is_some()) {
+            self.last_full_t = Some(frame.meta.t);
             match detect::detect(&image, &self.cfg.detect, None) {
                 Ok(d) => {
                     let mut blobs = d.blobs;
@@ -591,7 +631,7 @@ impl Acquisition {
         match self.phase.clone() {
             Phase::Detecting | Phase::Failed(_) => {}
             Phase::TargetSelected => {
-                self.follow_target(&image, full, &mut fx);
+                self.follow_target(&image, true, &mut fx);
                 if !refs_lit {
                     push_bounded(&mut self.before, image.clone(), self.cfg.ref_frames);
                 }
@@ -604,7 +644,7 @@ impl Acquisition {
                 }
             }
             Phase::ReferencesOn => {
-                self.follow_target(&image, full, &mut fx);
+                self.follow_target(&image, true, &mut fx);
                 let lit = match frame.meta.refs_on {
                     Some(on) => on,
                     None if self.settle_left > 0 => {
@@ -952,6 +992,7 @@ impl Acquisition {
     }
 
     fn reset_sequence(&mut self) {
+        self.last_full_t = None;
         self.phase = Phase::Detecting;
         self.selected = None;
         self.pending_select = None;
