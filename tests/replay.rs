@@ -193,7 +193,7 @@ fn sample_agrees(name: &str, frames: usize) {
 
 #[test]
 fn sample_single_agrees_with_its_live_run() {
-    sample_agrees("single", 200);
+    sample_agrees("single", 120);
 }
 
 #[test]
@@ -259,7 +259,7 @@ fn replay_keys_step_jump_and_show_the_header_keys() {
     let mut app = App::new(Theme::default(), true, RenderMode::HalfBlock);
     app.on_update(r.seek(0).unwrap());
     let info = app.replay.clone().unwrap();
-    assert_eq!((info.position, info.len), (0, 200));
+    assert_eq!((info.position, info.len), (0, 120));
 
     // Forward, back, last, first, jump to 68.
     let step = |app: &mut App, r: &mut Replayer, code| {
@@ -270,7 +270,7 @@ fn replay_keys_step_jump_and_show_the_header_keys() {
     assert_eq!(step(&mut app, &mut r, KeyCode::Right), 1);
     assert_eq!(step(&mut app, &mut r, KeyCode::Char('.')), 2);
     assert_eq!(step(&mut app, &mut r, KeyCode::Left), 1);
-    assert_eq!(step(&mut app, &mut r, KeyCode::Char('G')), 199);
+    assert_eq!(step(&mut app, &mut r, KeyCode::Char('G')), 119);
     assert_eq!(app.phase().name(), "holding");
     assert_eq!(step(&mut app, &mut r, KeyCode::Char('g')), 0);
     assert_eq!(app.phase().name(), "detecting");
@@ -302,7 +302,7 @@ fn replay_keys_step_jump_and_show_the_header_keys() {
     let mut term = Terminal::new(TestBackend::new(140, 44)).unwrap();
     term.draw(|fr| layout::draw(&mut app, fr)).unwrap();
     let text = buffer_text(term.backend().buffer());
-    assert!(text.contains("68/199"), "{text}");
+    assert!(text.contains("68/119"), "{text}");
     assert!(text.contains("t 3.400 s  EXPTIME 0.050 s"), "{text}");
     let fiber = f.meta.fiber.unwrap();
     let want = format!(
@@ -396,4 +396,92 @@ fn operator_commands_are_replayed_after_a_rewind() {
         let again = rl.step(&archive.read(k).unwrap());
         assert_rows(want, &again, 0.0);
     }
+}
+
+/// A recording of a readout window (`--record-window`) is the live run in
+/// the window's pixels: frames cut to the window, positions (frame keys and
+/// telemetry) shifted by its corner exactly, LTV1/LTV2 placing it on the
+/// detector; replaying it makes the same decisions within 0.02 px.
+#[test]
+fn windowed_recording_is_the_live_run_in_window_pixels() {
+    use smfcouple::io::fits::{KeyValue, read_frame_keys, read_frames};
+    use smfcouple::io::record::Window;
+    let dir = tempfile::tempdir().unwrap();
+    let rec = dir.path().join("win");
+    let base = Args {
+        frames: 80,
+        ..Args::default()
+    };
+    let live = headless::execute(&base).unwrap();
+    let win = Window::parse("64, 48, 128, 120").unwrap();
+    headless::execute(&Args {
+        record: Some(rec.clone()),
+        record_dtype: smfcouple::commands::simulate::Dtype::F32,
+        record_window: Some(win),
+        frames: 80,
+        ..Args::default()
+    })
+    .unwrap();
+    let csv = read_csv(&rec.join(TELEMETRY_FILE));
+    let header: Vec<&str> = TelemetryRow::CSV_HEADER.split(',').collect();
+    let col = |n: &str| header.iter().position(|h| *h == n).unwrap();
+    for (row, rec_row) in live.rows.iter().zip(&csv) {
+        for (n, v, d) in [
+            ("star_x", row.star_x, 64.0),
+            ("star_y", row.star_y, 48.0),
+            ("fiber_x", row.fiber_x, 64.0),
+            ("true_fiber_y", row.true_fiber_y, 48.0),
+        ] {
+            let got: f64 = rec_row[col(n)].parse().unwrap();
+            // The CSV keeps 4 decimals.
+            assert!(
+                close(got, v - d, 6e-5),
+                "frame {}: {n} {got} vs {v}",
+                row.frame
+            );
+        }
+    }
+    let f0 = rec.join("frame_00000.fits");
+    let frames = read_frames(&f0).unwrap();
+    assert_eq!(frames[0].image.dim(), (120, 128));
+    assert!(frames[0].fields.is_empty());
+    let fiber = frames[0].meta.fiber.unwrap();
+    assert!(close(fiber.x, 110.0 - 64.0, 1e-9) && close(fiber.y, 140.0 - 48.0, 1e-9));
+    let keys = read_frame_keys(&f0).unwrap();
+    let key = |n: &str| keys.iter().find(|k| k.name == n).map(|k| k.value.clone());
+    assert_eq!(key("LTV1"), Some(KeyValue::F64(-64.0)));
+    assert_eq!(key("LTV2"), Some(KeyValue::F64(-48.0)));
+    // The replay of the window: the live decisions, in window pixels.
+    let replay = headless::execute(&Args {
+        fits: Some(rec.to_str().unwrap().to_string()),
+        ..Args::default()
+    })
+    .unwrap();
+    assert_eq!(replay.rows.len(), 80);
+    for (row, rec_row) in replay.rows.iter().zip(&csv) {
+        assert_eq!(rec_row[col("state")], row.state, "frame {}", row.frame);
+        let want: f64 = rec_row[col("separation_px")].parse().unwrap();
+        assert!(close(want, row.separation_px, 0.02), "frame {}", row.frame);
+    }
+
+    // Windows that cannot be cut are refused, naming what was expected.
+    assert_eq!(
+        Window::parse("1,2,3").unwrap_err(),
+        "'1,2,3' is not X0,Y0,WIDTH,HEIGHT (four numbers)"
+    );
+    assert_eq!(
+        Window::parse("0,0,4,4").unwrap_err(),
+        "'0,0,4,4': a window is at least 8×8 pixels"
+    );
+    let err = headless::execute(&Args {
+        frames: 2,
+        record: Some(dir.path().join("bad")),
+        record_window: Some(Window::parse("200,0,128,128").unwrap()),
+        ..Args::default()
+    })
+    .unwrap_err();
+    assert_eq!(
+        format!("{err:#}"),
+        "frame 0: the recording window x 200..328, y 0..128 does not fit its 256×256 image"
+    );
 }

@@ -96,6 +96,12 @@ pub struct Args {
     /// no coupling figures on replay).
     #[arg(long)]
     pub record_no_fields: bool,
+    /// Record only this window of the detector, `X0,Y0,WIDTH,HEIGHT`
+    /// (0-based pixels), as a camera's region of interest: positions in
+    /// the recording are the window's, LTV1/LTV2 place it on the detector;
+    /// the star fields are left out.
+    #[arg(long, value_name = "X0,Y0,W,H", value_parser = crate::io::record::Window::parse)]
+    pub record_window: Option<crate::io::record::Window>,
 }
 
 impl Default for Args {
@@ -116,6 +122,7 @@ impl Default for Args {
             record_dtype: crate::commands::simulate::Dtype::F32,
             record_compress: false,
             record_no_fields: false,
+            record_window: None,
             stage: None,
             paced_hz: None,
             frame_period: None,
@@ -302,6 +309,9 @@ fn recorder(a: &Args, scene: Option<&Scene>) -> anyhow::Result<Option<Recorder>>
     };
     let mut r = Recorder::create(dir, opts)?;
     r.fields = !a.record_no_fields;
+    if let Some(w) = a.record_window {
+        r = r.with_window(w);
+    }
     Ok(Some(r))
 }
 
