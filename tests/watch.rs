@@ -140,3 +140,60 @@ fn watched_frames_feed_the_replay() {
     assert_eq!((info.position, info.len), (2, 3));
     assert!(!u.snapshot.candidates.is_empty());
 }
+
+/// `headless --watch DIR`: the whole pipeline (runtime, core, telemetry)
+/// on frames a camera writes into a directory while it runs, each first
+/// written in part; it takes every frame once, whole, in order, and makes
+/// the same decisions as `headless --fits` over the finished directory.
+#[test]
+fn headless_watch_follows_a_camera_like_a_replay_of_its_files() {
+    use smfcouple::commands::headless::{self, Args};
+    const K: usize = 45;
+    let src = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("sample-frames/single");
+    let cam = tempfile::tempdir().unwrap();
+    let dir = cam.path().to_path_buf();
+    let writer = std::thread::spawn(move || {
+        for k in 0..K {
+            let name = format!("frame_{k:05}.fits");
+            let bytes = std::fs::read(src.join(&name)).unwrap();
+            let mut f = std::fs::File::create(dir.join(&name)).unwrap();
+            f.write_all(&bytes[..bytes.len() / 2]).unwrap();
+            f.flush().unwrap();
+            std::thread::sleep(Duration::from_millis(if k % 5 == 0 { 60 } else { 2 }));
+            f.write_all(&bytes[bytes.len() / 2..]).unwrap();
+            f.flush().unwrap();
+        }
+    });
+    let watched = headless::execute(&Args {
+        watch: Some(cam.path().to_path_buf()),
+        frames: K,
+        ..Args::default()
+    })
+    .unwrap();
+    writer.join().unwrap();
+    assert!(
+        watched.summary.problems.is_empty(),
+        "{:?}",
+        watched.summary.problems
+    );
+    assert_eq!(watched.summary.frames_produced, K as u64);
+    assert_eq!(watched.summary.telemetry_rows, K as u64);
+    let idx: Vec<u64> = watched.rows.iter().map(|r| r.frame).collect();
+    assert_eq!(idx, (0..K as u64).collect::<Vec<_>>());
+    let replayed = headless::execute(&Args {
+        fits: Some(cam.path().to_str().unwrap().to_string()),
+        ..Args::default()
+    })
+    .unwrap();
+    let csv = |rows: &[smfcouple::core::telemetry::TelemetryRow]| {
+        rows.iter().map(|r| r.csv()).collect::<Vec<_>>()
+    };
+    assert_eq!(csv(&watched.rows), csv(&replayed.rows));
+    // The sequence ran on them: identified by frame 44.
+    assert!(
+        watched
+            .rows
+            .iter()
+            .any(|r| r.state == "identified" || r.state == "aligning")
+    );
+}

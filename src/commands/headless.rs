@@ -2,15 +2,15 @@
 //! terminal: a scripted operator selects and confirms, the summary is
 //! printed and every frame's telemetry can be written.
 //!
-//! A simulator run goes through the runtime's tasks (source, core, stage,
+//! Every run goes through the runtime's tasks (source, core, stage,
 //! telemetry, a counting display), with the in-process stage or `--stage
 //! tcp://HOST:PORT`; the load run is `headless --frames 60000 --paced-hz
 //! 1000` (60 s of a 1 kHz camera) and the summary compares frames produced
 //! and processed. With `--fits` the same sequence runs over recorded frames
-//! instead (an archive: a file, a cube, a directory or a glob); frames that
+//! instead (an archive: a file, a cube, a directory or a glob), with
+//! `--watch` over the frames a camera writes into a directory; frames that
 //! cannot be read are reported under `problems` and the run goes on.
-//! `--record` writes every frame and the telemetry, to be replayed later
-//! (that run steps the closed loop directly, frame by frame).
+//! `--record` writes every frame and the telemetry, to be replayed later.
 
 use crate::commands::simulate::scene_keys;
 use crate::core::acquire::{AcquireConfig, AutoSelect, TargetPoint};
@@ -83,6 +83,12 @@ pub struct Args {
     /// gives the configuration the recording's own keys do not.
     #[arg(long, value_name = "PATH")]
     pub fits: Option<String>,
+    /// Follow a directory a camera writes into: each FITS file is taken
+    /// once complete, in name order, until --frames frames (or Ctrl-C);
+    /// --scene gives the configuration. With --stage the loop drives a
+    /// real stage from the camera's frames.
+    #[arg(long, value_name = "DIR")]
+    pub watch: Option<PathBuf>,
     /// Record every frame (FITS, with keys) and the telemetry CSV here.
     #[arg(long, value_name = "DIR")]
     pub record: Option<PathBuf>,
@@ -118,6 +124,7 @@ impl Default for Args {
             telemetry: None,
             json: false,
             fits: None,
+            watch: None,
             record: None,
             record_dtype: crate::commands::simulate::Dtype::F32,
             record_compress: false,
@@ -247,53 +254,6 @@ pub fn build(a: &Args) -> anyhow::Result<ClosedLoop> {
     Ok(ClosedLoop::new(scene, a.seed, config(a), script(a))?)
 }
 
-/// Run the simulator through the runtime's tasks.
-fn execute_runtime(a: &Args) -> anyhow::Result<Outcome> {
-    let cl = build(a)?;
-    let stage = StageLink::from_option(a.stage.as_deref(), a.stage_timeout_ms);
-    let cfg = RuntimeConfig {
-        frames: a.frames,
-        paced_hz: a.paced_hz,
-        lockstep: a.paced_hz.is_none(),
-        acquire: cl.acq.config().clone(),
-        script: cl.script.clone(),
-        stage,
-        keep_rows: true,
-        telemetry: a
-            .telemetry
-            .as_ref()
-            .map(TelemetryWriter::create)
-            .transpose()?,
-        ..RuntimeConfig::default()
-    };
-    let rt = tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(2)
-        .enable_all()
-        .build()?;
-    let rep = rt.block_on(async {
-        let run = Runtime::start(Source::Simulator(Box::new(cl.sim)), cfg).await?;
-        let display = spawn_counting_display(&run);
-        let rep = run.finish().await;
-        let _ = display.await;
-        rep
-    })?;
-    let summary = RunSummary {
-        summary: summarize(&rep.rows, rep.frames_dropped()),
-        problems: Vec::new(),
-        frames_produced: rep.produced,
-        frames_processed: rep.processed,
-        frames_shown: rep.shown,
-        telemetry_rows: rep.telemetry_rows,
-        frames_late: rep.late_frames,
-        stage_link_downs: rep.link_downs,
-    };
-    Ok(Outcome {
-        reason: phase_reason(&rep.final_phase),
-        rows: rep.rows,
-        summary,
-    })
-}
-
 /// The recorder `--record` asks for, with the scene's keys.
 fn recorder(a: &Args, scene: Option<&Scene>) -> anyhow::Result<Option<Recorder>> {
     let Some(dir) = &a.record else {
@@ -315,92 +275,101 @@ fn recorder(a: &Args, scene: Option<&Scene>) -> anyhow::Result<Option<Recorder>>
     Ok(Some(r))
 }
 
-/// Runs the headless sequence (simulator or `--fits` archive) and returns
-/// its telemetry and summary; writes telemetry and the recording as asked.
+/// Runs the headless sequence and returns its telemetry and summary;
+/// writes telemetry and the recording as asked. Every source goes through
+/// the runtime's tasks: the simulator (in lock-step with its own stage, so
+/// the closed loop's telemetry exactly, or paced, or over a stage server),
+/// a recorded archive (`--fits`) or a watched directory (`--watch`).
+/// Ctrl-C ends the run early with its summary.
 pub fn execute(a: &Args) -> anyhow::Result<Outcome> {
-    if a.fits.is_none() && a.record.is_none() {
-        return execute_runtime(a);
-    }
     anyhow::ensure!(
-        a.stage.is_none() && a.paced_hz.is_none(),
-        "--stage and --paced-hz run the live simulator through the runtime; they do not go with --fits or --record"
+        a.fits.is_none() || a.watch.is_none(),
+        "--fits replays a recording and --watch follows a camera: give one of them"
     );
-    let mut writer = a
-        .telemetry
-        .as_ref()
-        .map(TelemetryWriter::create)
-        .transpose()?;
-    let mut rows = Vec::new();
     let mut problems = Vec::new();
-    let mut dropped: u64 = 0;
-    let reason;
-    if let Some(path) = &a.fits {
+    let (source, acquire, script, recorder, frames, lockstep) = if let Some(path) = &a.fits {
         let scene = Scene::load(&a.scene)?;
-        let mut archive = Archive::open(path)?;
+        let archive = Archive::open(path)?;
         problems.extend(archive.problems().iter().cloned());
-        let mut rl = build_replay(&archive, &scene, config(a), script(a))?;
+        let keys = archive
+            .entries()
+            .first()
+            .and_then(|e| read_frame_keys(&e.file).ok())
+            .unwrap_or_default();
+        let acquire = replay_config(config(a), &scene, &keys);
+        let n = archive.len();
         // A recording of a recording keeps the keys of its frames' scene.
-        let mut rec = recorder(a, None)?;
-        for k in 0..archive.len() {
-            match archive.read(k) {
-                Ok(frame) => {
-                    let row = rl.step(&frame);
-                    if let Some(w) = writer.as_mut() {
-                        w.write(&row)?;
-                    }
-                    if let Some(r) = rec.as_mut() {
-                        r.record(&frame, &row)?;
-                    }
-                    rows.push(row);
-                }
-                Err(e) => {
-                    problems.push(e.to_string());
-                    dropped += 1;
-                    rl.skip();
-                }
-            }
-        }
-        if let Some(r) = rec {
-            r.finish()?;
-        }
-        reason = phase_reason(rl.acq.phase());
+        let rec = recorder(a, None)?;
+        (Source::Archive(archive), acquire, script(a), rec, n, false)
+    } else if let Some(dir) = &a.watch {
+        let scene = Scene::load(&a.scene)?;
+        let watcher = crate::io::watch::Watcher::new(dir)?;
+        let acquire = replay_config(config(a), &scene, &[]);
+        let rec = recorder(a, None)?;
+        let source = Source::Watch {
+            watcher,
+            poll: std::time::Duration::from_millis(20),
+        };
+        (source, acquire, script(a), rec, a.frames, false)
     } else {
-        let mut cl = build(a)?;
-        let mut rec = recorder(a, Some(cl.sim.scene()))?;
-        rows.reserve(a.frames);
-        for _ in 0..a.frames {
-            let (frame, row) = cl.step();
-            if let Some(w) = writer.as_mut() {
-                w.write(&row)?;
+        let cl = build(a)?;
+        let rec = recorder(a, Some(cl.sim.scene()))?;
+        let acquire = cl.acq.config().clone();
+        let script = cl.script.clone();
+        let source = Source::Simulator(Box::new(cl.sim));
+        (source, acquire, script, rec, a.frames, a.paced_hz.is_none())
+    };
+    let cfg = RuntimeConfig {
+        frames,
+        paced_hz: a.paced_hz,
+        lockstep,
+        acquire,
+        script,
+        stage: StageLink::from_option(a.stage.as_deref(), a.stage_timeout_ms),
+        keep_rows: true,
+        telemetry: a
+            .telemetry
+            .as_ref()
+            .map(TelemetryWriter::create)
+            .transpose()?,
+        recorder,
+        ..RuntimeConfig::default()
+    };
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()?;
+    let rep = rt.block_on(async {
+        let run = Runtime::start(source, cfg).await?;
+        let display = spawn_counting_display(&run);
+        let control = run.control.clone();
+        let interrupt = tokio::spawn(async move {
+            if tokio::signal::ctrl_c().await.is_ok() {
+                control.stop();
             }
-            if let Some(r) = rec.as_mut() {
-                r.record(&frame, &row)?;
-            }
-            rows.push(row);
-        }
-        if let Some(r) = rec {
-            r.finish()?;
-        }
-        reason = phase_reason(cl.acq.phase());
-    }
-    if let Some(w) = writer {
-        w.finish()?;
-    }
-    let n = rows.len() as u64;
+        });
+        let rep = run.finish().await;
+        interrupt.abort();
+        let _ = display.await;
+        rep
+    })?;
+    // Frames the source could not read are lost frames.
+    let unreadable = rep.problems.len() as u64;
+    problems.extend(rep.problems.iter().cloned());
     let summary = RunSummary {
-        summary: summarize(&rows, dropped),
+        summary: summarize(&rep.rows, rep.frames_dropped() + unreadable),
         problems,
-        frames_produced: n + dropped,
-        frames_processed: n,
-        frames_shown: 0,
-        telemetry_rows: n,
-        frames_late: 0,
-        stage_link_downs: 0,
+        frames_produced: rep.produced + unreadable,
+        frames_processed: rep.processed,
+        frames_shown: rep.shown,
+        telemetry_rows: rep.telemetry_rows,
+        frames_late: rep.late_frames,
+        stage_link_downs: rep.link_downs,
     };
     Ok(Outcome {
-        rows,
+        reason: phase_reason(&rep.final_phase),
+        rows: rep.rows,
         summary,
-        reason,
     })
 }
 

@@ -14,8 +14,11 @@
 //!                              └──link down/up (Command)──▶ core
 //! ```
 //!
-//! - source (a blocking thread): the simulator, or pre-rendered frames
-//!   cycled; paced on the wall clock or as fast as the core takes them.
+//! - source (a blocking thread): the simulator, pre-rendered frames
+//!   cycled, a FITS archive, or a directory a camera writes into; paced on
+//!   the wall clock or as fast as the core takes them (a watched directory
+//!   at the camera's pace). Frames that cannot be read are passed on as
+//!   problems: the core reports them and goes on.
 //!   Every frame goes to the core in order: the frame edge is a bounded
 //!   channel the source waits on, never a try-send that drops.
 //! - core: owns the `Acquisition` and calls it synchronously per frame,
@@ -59,8 +62,10 @@ use crate::core::frame::{Frame, Point};
 use crate::core::sim::simulator::Simulator;
 use crate::core::sim::stage::{StageModel, StageParams};
 use crate::core::telemetry::{Telemetry, TelemetryRow};
+use crate::io::archive::Archive;
 use crate::io::record::{RecordError, Recorder};
 use crate::io::telemetry::{TelemetryError, TelemetryWriter};
+use crate::io::watch::{Arrival, Watcher};
 use stage::{InProcessStage, LinkTimeouts, ModelStage, Stage, StageError, TcpStage};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
@@ -104,6 +109,15 @@ pub enum Source {
         repeat_from: usize,
         period: f64,
     },
+    /// Recorded frames in the archive's order; an unreadable frame is
+    /// passed on as a problem. The recording cannot move: with the
+    /// in-process link the stage is a bare `StageModel` that takes the
+    /// commands (a stage server is driven for real).
+    Archive(Archive),
+    /// A directory a camera writes into, looked at every `poll`; the run
+    /// ends after `RuntimeConfig::frames` frames (problems included) or
+    /// when stopped.
+    Watch { watcher: Watcher, poll: Duration },
 }
 
 /// Which stage the effects drive.
@@ -257,6 +271,9 @@ pub struct Logged {
 pub struct RunReport {
     pub rows: Vec<TelemetryRow>,
     pub messages: Vec<Logged>,
+    /// Frames the source could not read (file, HDU, what was wrong), in
+    /// order; the run went on past them.
+    pub problems: Vec<String>,
     pub final_phase: Phase,
     pub produced: u64,
     pub processed: u64,
@@ -300,10 +317,11 @@ pub struct Runtime {
     join: JoinHandle<Result<RunReport, RuntimeError>>,
 }
 
-/// A frame with the instant the source finished it.
-struct Timed {
-    frame: Frame,
-    at: Instant,
+/// What the source passes to the core: a frame with the instant the
+/// source finished it, or a frame that could not be read.
+enum Timed {
+    Frame { frame: Frame, at: Instant },
+    Problem(String),
 }
 
 /// The core's answer to the source for one frame.
@@ -333,6 +351,7 @@ struct StageReport {
 
 struct CoreReport {
     messages: Vec<Logged>,
+    problems: Vec<String>,
     core_ms: Vec<(u64, f64)>,
     final_phase: Phase,
 }
@@ -358,7 +377,7 @@ impl Runtime {
             });
         }
         let period = match &source {
-            Source::Simulator(sim) => sim.frame_period(),
+            Source::Simulator(sim) => Some(sim.frame_period()),
             Source::Cycle {
                 frames,
                 repeat_from,
@@ -374,12 +393,22 @@ impl Runtime {
                         expected: "frames to repeat and a positive period",
                     });
                 }
-                *period
+                Some(*period)
             }
+            // A recording's frames carry their times; its frame period is
+            // the caller's (from the recording's keys).
+            Source::Archive(_) | Source::Watch { .. } => None,
         };
         // As in ClosedLoop: the frame period from the source, the speed
         // limit from the stage.
-        cfg.acquire.frame_period = period;
+        if let Some(period) = period {
+            cfg.acquire.frame_period = period;
+        }
+        // Only a simulated plant answers frame by frame.
+        let recorded = matches!(source, Source::Archive(_) | Source::Watch { .. });
+        if recorded {
+            cfg.lockstep = false;
+        }
         if let Source::Simulator(s) = &source {
             cfg.acquire.pi.max_speed = cfg.acquire.pi.max_speed.min(s.stage().params.max_speed);
         }
@@ -411,6 +440,8 @@ impl Runtime {
                 repeat_from,
                 period,
             } => SourceKind::Cycle(frames, repeat_from, period),
+            Source::Archive(a) => SourceKind::Archive(Box::new(a)),
+            Source::Watch { watcher, poll } => SourceKind::Watch(Box::new(watcher), poll),
         };
         let stage_task: JoinHandle<StageReport> = match &cfg.stage {
             StageLink::InProcess => {
@@ -424,11 +455,14 @@ impl Runtime {
                         idle,
                         idle,
                     )),
-                    SourceKind::Cycle(frames, ..) => {
-                        let start = frames
-                            .first()
-                            .and_then(|f| f.meta.fiber)
-                            .unwrap_or_default();
+                    SourceKind::Cycle(..) | SourceKind::Archive(_) | SourceKind::Watch(..) => {
+                        let start = match &src {
+                            SourceKind::Cycle(frames, ..) => frames
+                                .first()
+                                .and_then(|f| f.meta.fiber)
+                                .unwrap_or_default(),
+                            _ => Point::default(),
+                        };
                         tokio::spawn(stage_loop(
                             ModelStage::new(StageModel::new(StageParams::default(), start)),
                             stage_rx,
@@ -506,6 +540,7 @@ impl Runtime {
             Ok(RunReport {
                 rows,
                 messages: core.messages,
+                problems: core.problems,
                 final_phase: core.final_phase,
                 produced: Counters::get(&c.produced),
                 processed: Counters::get(&c.processed),
@@ -556,6 +591,8 @@ pub fn spawn_counting_display(rt: &Runtime) -> JoinHandle<()> {
 enum SourceKind {
     Sim(Arc<Mutex<Simulator>>),
     Cycle(Vec<Frame>, usize, f64),
+    Archive(Box<Archive>),
+    Watch(Box<Watcher>, Duration),
 }
 
 struct SourceCfg {
@@ -570,7 +607,7 @@ fn lock(s: &Mutex<Simulator>) -> std::sync::MutexGuard<'_, Simulator> {
 }
 
 fn source_loop(
-    src: SourceKind,
+    mut src: SourceKind,
     cfg: SourceCfg,
     frame_tx: mpsc::Sender<Timed>,
     mut plant_rx: mpsc::UnboundedReceiver<PlantUpdate>,
@@ -581,9 +618,15 @@ fn source_loop(
     let mut rep = SourceReport::default();
     let mut start = Instant::now();
     let mut anchor = 0usize;
-    let period = cfg.paced_hz.map(|hz| Duration::from_secs_f64(1.0 / hz));
+    // A watched directory comes at the camera's pace.
+    let period = match src {
+        SourceKind::Watch(..) => None,
+        _ => cfg.paced_hz.map(|hz| Duration::from_secs_f64(1.0 / hz)),
+    };
     let mut refs = None;
-    for k in 0..cfg.frames {
+    let mut arrived: std::collections::VecDeque<Arrival> = Default::default();
+    let mut k = 0usize;
+    while k < cfg.frames {
         if control.paused() {
             while control.paused() && !control.stopped() {
                 std::thread::sleep(Duration::from_millis(10));
@@ -612,66 +655,111 @@ fn source_loop(
                 }
             }
         }
-        // 1. the plant updates of the previous frames
-        if cfg.lockstep && k > 0 {
-            match plant_rx.blocking_recv() {
-                Some(u) => refs = u.refs.or(refs),
-                None => break,
-            }
-        }
-        while let Ok(u) = plant_rx.try_recv() {
-            refs = u.refs.or(refs);
-        }
-        // 2. the stage position at the frame time
-        let t = match &src {
-            SourceKind::Sim(s) => lock(s).time(),
-            SourceKind::Cycle(_, _, period) => k as f64 * period,
-        };
-        let (tx, rx) = oneshot::channel();
-        if stage_tx
-            .blocking_send(StageRequest::Position(t, tx))
-            .is_err()
-        {
-            break;
-        }
-        let pos = rx.blocking_recv().ok().flatten();
-        // 3. the frame
-        let frame = match &src {
-            SourceKind::Sim(s) => {
-                let mut sim = lock(s);
-                if let Some(on) = refs.take() {
-                    sim.set_refs(on);
+        let item = match &mut src {
+            SourceKind::Sim(_) | SourceKind::Cycle(..) => {
+                // 1. the plant updates of the previous frames
+                if cfg.lockstep && k > 0 {
+                    match plant_rx.blocking_recv() {
+                        Some(u) => refs = u.refs.or(refs),
+                        None => break,
+                    }
                 }
-                if cfg.external
-                    && let Some(p) = pos
-                {
-                    sim.set_stage_position(p);
+                while let Ok(u) = plant_rx.try_recv() {
+                    refs = u.refs.or(refs);
                 }
-                sim.step()
-            }
-            SourceKind::Cycle(frames, from, period) => {
-                let i = if k < frames.len() {
-                    k
-                } else {
-                    from + (k - frames.len()) % (frames.len() - from)
+                let Some(frame) = plant_frame(&src, k, &cfg, refs.take(), &stage_tx) else {
+                    break;
                 };
-                let mut f = frames[i].clone();
-                f.meta.index = k as u64;
-                f.meta.t = k as f64 * period;
-                f
+                Timed::Frame {
+                    frame,
+                    at: Instant::now(),
+                }
+            }
+            SourceKind::Archive(a) => {
+                if k >= a.len() {
+                    break;
+                }
+                match a.read(k) {
+                    Ok(frame) => Timed::Frame {
+                        frame,
+                        at: Instant::now(),
+                    },
+                    Err(e) => Timed::Problem(e.to_string()),
+                }
+            }
+            SourceKind::Watch(w, poll) => {
+                if arrived.is_empty() {
+                    arrived.extend(w.poll());
+                }
+                match arrived.pop_front() {
+                    Some(Arrival::Frame(frame)) => Timed::Frame {
+                        frame: *frame,
+                        at: Instant::now(),
+                    },
+                    Some(Arrival::Problem(p)) => Timed::Problem(p),
+                    None => {
+                        std::thread::sleep(*poll);
+                        continue;
+                    }
+                }
             }
         };
-        counters.produced.fetch_add(1, Ordering::SeqCst);
+        if matches!(item, Timed::Frame { .. }) {
+            counters.produced.fetch_add(1, Ordering::SeqCst);
+        }
         // Back-pressure: wait for room, never drop.
-        let timed = Timed {
-            frame,
-            at: Instant::now(),
-        };
-        if frame_tx.blocking_send(timed).is_err() {
+        if frame_tx.blocking_send(item).is_err() {
             break;
         }
+        k += 1;
     }
     rep
+}
+
+/// Frame `k` of a simulated plant (the simulator or cycled frames): the
+/// stage position at the frame time first (the request queues behind every
+/// command sent so far), then the frame. `None` when the stage task is gone.
+fn plant_frame(
+    src: &SourceKind,
+    k: usize,
+    cfg: &SourceCfg,
+    refs: Option<bool>,
+    stage_tx: &mpsc::Sender<StageRequest>,
+) -> Option<Frame> {
+    let t = match src {
+        SourceKind::Sim(s) => lock(s).time(),
+        SourceKind::Cycle(_, _, period) => k as f64 * period,
+        SourceKind::Archive(_) | SourceKind::Watch(..) => return None,
+    };
+    let (tx, rx) = oneshot::channel();
+    stage_tx.blocking_send(StageRequest::Position(t, tx)).ok()?;
+    let pos = rx.blocking_recv().ok().flatten();
+    match src {
+        SourceKind::Sim(s) => {
+            let mut sim = lock(s);
+            if let Some(on) = refs {
+                sim.set_refs(on);
+            }
+            if cfg.external
+                && let Some(p) = pos
+            {
+                sim.set_stage_position(p);
+            }
+            Some(sim.step())
+        }
+        SourceKind::Cycle(frames, from, period) => {
+            let i = if k < frames.len() {
+                k
+            } else {
+                from + (k - frames.len()) % (frames.len() - from)
+            };
+            let mut f = frames[i].clone();
+            f.meta.index = k as u64;
+            f.meta.t = k as f64 * period;
+            Some(f)
+        }
+        SourceKind::Archive(_) | SourceKind::Watch(..) => None,
+    }
 }
 
 #[allow(clippy::too_many_arguments)]
@@ -688,10 +776,22 @@ async fn core_loop(
     counters: Arc<Counters>,
 ) -> CoreReport {
     let mut messages = Vec::new();
+    let mut problems = Vec::new();
     let mut core_ms = Vec::new();
     let mut link_down: Option<String> = None;
     let mut last_frame = 0u64;
     let mut cmd_open = true;
+    // Items from the source so far, unreadable frames included: the
+    // script's frame numbers count them, as a replay's positions do.
+    let mut pos = 0u64;
+    let scripted = |acq: &mut Acquisition, k: u64, fx: &mut Vec<Effect>| {
+        if k == script.select_at {
+            fx.extend(acq.command(Command::SelectAuto(script.select)));
+        }
+        if k == script.confirm_at {
+            fx.extend(acq.command(Command::Confirm));
+        }
+    };
     // Messages already passed on with a frame.
     let mut passed = 0usize;
     loop {
@@ -714,17 +814,33 @@ async fn core_loop(
                 }
             }
             timed = frame_rx.recv() => {
-                let Some(Timed { frame, at }) = timed else { break };
+                let (frame, at) = match timed {
+                    None => break,
+                    Some(Timed::Frame { frame, at }) => (frame, at),
+                    Some(Timed::Problem(p)) => {
+                        // Reported, and the run goes on with the next frame.
+                        messages.push(Logged {
+                            frame: last_frame,
+                            level: Level::Error,
+                            text: p.clone(),
+                        });
+                        problems.push(p);
+                        let mut fx = Vec::new();
+                        scripted(&mut acq, pos, &mut fx);
+                        pos += 1;
+                        let refs = route(&fx, None, &stage_tx, last_frame, &mut messages).await;
+                        if refs.is_some() {
+                            let _ = plant_tx.send(PlantUpdate { refs });
+                        }
+                        continue;
+                    }
+                };
                 let k = frame.meta.index;
                 last_frame = k;
                 let t0 = Instant::now();
                 let mut fx = acq.frame(&frame);
-                if k == script.select_at {
-                    fx.extend(acq.command(Command::SelectAuto(script.select)));
-                }
-                if k == script.confirm_at {
-                    fx.extend(acq.command(Command::Confirm));
-                }
+                scripted(&mut acq, pos, &mut fx);
+                pos += 1;
                 // A link lost before the loop closed: when the loop closes,
                 // tell the core again so it goes safe and says why rather
                 // than aligning without moving.
@@ -758,6 +874,7 @@ async fn core_loop(
     }
     CoreReport {
         messages,
+        problems,
         core_ms,
         final_phase: acq.phase().clone(),
     }
