@@ -90,8 +90,17 @@ pub fn render(app: &App, area: Rect, buf: &mut Buffer) {
         lines.push(kv(
             "frames",
             format!(
-                "{} made, {} shown, {} dropped",
-                app.stats.produced, app.shown, app.stats.display_dropped
+                "{} made · {} processed",
+                app.stats.produced, app.stats.processed
+            ),
+            text,
+        ));
+        // The display may skip frames (never the sequence or telemetry).
+        lines.push(kv(
+            "display",
+            format!(
+                "{} shown · {} dropped",
+                app.shown, app.stats.display_dropped
             ),
             text,
         ));
