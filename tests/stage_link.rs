@@ -455,7 +455,7 @@ fn run_with_fault(fault: Fault) -> Outcome {
         let run = Runtime::start(
             Source::Simulator(Box::new(sim)),
             RuntimeConfig {
-                frames: 600,
+                frames: 20_000,
                 paced_hz: Some(HZ),
                 lockstep: true,
                 stage: StageLink::Tcp {
@@ -511,6 +511,18 @@ fn run_with_fault(fault: Fault) -> Outcome {
                 server
             }
         };
+        // However long the machine takes (the camera is paced on the wall
+        // clock): the link comes back, the loop reaches holding, the run
+        // is ended.
+        wait_link(&mut view, true).await;
+        loop {
+            view.changed().await.unwrap();
+            let v = view.borrow_and_update().clone().unwrap();
+            if v.snapshot.phase == Phase::Holding {
+                run.control.stop();
+                break;
+            }
+        }
         let rep = run.finish().await.unwrap();
         server.kill().await;
         Outcome {
@@ -539,7 +551,8 @@ fn check_safe_stop_and_recovery(o: &Outcome, what: &str) {
     let rep = &o.rep;
     let rows = &rep.rows;
     assert_eq!(rep.frames_dropped(), 0);
-    assert_eq!(rows.len(), 600);
+    assert_eq!(rows.len() as u64, rep.processed);
+    assert!(rows.len() < 20_000, "ended once holding again");
     assert_eq!(o.fault_phase, "aligning");
     assert!(rep.link_downs >= 1, "{what}: no link down seen");
     assert_eq!(
@@ -657,24 +670,13 @@ fn headless_over_tcp_reaches_holding_like_in_process() {
 
 // ---- the stage server as its own process ----
 
+#[path = "common/stage_process.rs"]
+mod stage_process;
+
 fn spawn_server(listen: &str, start: Option<Point>) -> (std::process::Child, std::net::SocketAddr) {
-    use std::io::BufRead;
-    let mut cmd = std::process::Command::new(env!("CARGO_BIN_EXE_smfcouple"));
-    cmd.args(["stage-server", "--listen", listen, "--clock", "client"]);
-    if let Some(p) = start {
-        cmd.args(["--start", &format!("{},{}", p.x, p.y)]);
-    }
-    let mut child = cmd
-        .stdout(std::process::Stdio::piped())
-        .stderr(std::process::Stdio::null())
-        .spawn()
-        .unwrap();
-    let mut line = String::new();
-    std::io::BufReader::new(child.stdout.take().unwrap())
-        .read_line(&mut line)
-        .unwrap();
-    let addr = line.trim().rsplit(' ').next().unwrap().parse().unwrap();
-    (child, addr)
+    let start = start.map(|p| format!("{},{}", p.x, p.y));
+    let (child, addr) = stage_process::spawn_stage_server(listen, start.as_deref());
+    (child, addr.parse().unwrap())
 }
 
 #[test]
@@ -738,7 +740,7 @@ fn a_server_that_comes_up_late_is_waited_for_in_the_safe_state() {
         let run = Runtime::start(
             Source::Simulator(Box::new(sim)),
             RuntimeConfig {
-                frames: 400,
+                frames: 20_000,
                 paced_hz: Some(HZ),
                 stage: StageLink::Tcp {
                     addr: addr.to_string(),
@@ -765,6 +767,19 @@ fn a_server_that_comes_up_late_is_waited_for_in_the_safe_state() {
             );
         }
         let server = ServerHandle::bind(&addr.to_string(), cfg).await.unwrap();
+        // However long the machine takes to get there (the camera is
+        // paced on the wall clock): the loop reaches holding, then the run
+        // is ended.
+        loop {
+            if view.changed().await.is_err() {
+                break;
+            }
+            let v = view.borrow_and_update().clone().unwrap();
+            if v.snapshot.phase == Phase::Holding {
+                run.control.stop();
+                break;
+            }
+        }
         let rep = run.finish().await.unwrap();
         server.kill().await;
         rep

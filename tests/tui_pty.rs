@@ -247,26 +247,9 @@ fn too_small_terminal_shows_the_message() {
     }
 }
 
-/// A `stage-server` process on loopback (frame-time clock), its address.
-fn stage_server(listen: &str, start: Option<&str>) -> (std::process::Child, String) {
-    use std::io::BufRead;
-    let mut cmd = std::process::Command::new(env!("CARGO_BIN_EXE_smfcouple"));
-    cmd.args(["stage-server", "--listen", listen, "--clock", "client"]);
-    if let Some(p) = start {
-        cmd.args(["--start", p]);
-    }
-    let mut child = cmd
-        .stdout(std::process::Stdio::piped())
-        .stderr(std::process::Stdio::null())
-        .spawn()
-        .unwrap();
-    let mut line = String::new();
-    std::io::BufReader::new(child.stdout.take().unwrap())
-        .read_line(&mut line)
-        .unwrap();
-    let addr = line.trim().rsplit(' ').next().unwrap().to_string();
-    (child, addr)
-}
+#[path = "common/stage_process.rs"]
+mod stage_process;
+use stage_process::spawn_stage_server as stage_server;
 
 /// The panel's "fiber    (x, y)" as "x,y".
 fn fiber_on_screen(screen: &str) -> Option<String> {
