@@ -281,7 +281,9 @@ fn threshold_keys_change_the_candidate_list_live() {
 #[test]
 fn fast_cameras_search_the_full_frame_at_the_candidate_interval() {
     let mut scene = Scene::preset("single").unwrap();
-    scene.frame_period = 1e-3;
+    // The same atmosphere seen 50 times as often: the wind per frame / 50.
+    scene.set_frame_period(1e-3);
+    assert_eq!(scene.turbulence.wind, Point::new(2.0, 1.3) * (1e-3 / 0.05));
     let mut sim = smfcouple::core::sim::simulator::Simulator::new(scene.clone(), 2).unwrap();
     let mut acq = Acquisition::new(AcquireConfig {
         frame_period: 1e-3,
@@ -325,14 +327,17 @@ fn fast_cameras_search_the_full_frame_at_the_candidate_interval() {
     }
     assert_eq!(changes, 10);
 
-    // The whole sequence on 1 ms frames: selected, identified, aligning.
+    // The whole sequence on 1 ms frames: selected, identified, holding
+    // (the stage's 50 px/s crosses the 35 px in under a second).
     let mut cl = ClosedLoop::new(scene, 2, AcquireConfig::default(), Script::default()).unwrap();
-    let rows = cl.run(300);
-    assert!(
-        rows.iter()
-            .any(|r| r.state == "aligning" || r.state == "holding"),
-        "the loop closed"
+    let rows = cl.run(1500);
+    let s = summarize(&rows, 0);
+    println!(
+        "1 kHz: holding from frame {:?}, final separation {:.3} MFD, R {:.3}",
+        s.locked_at_frame, s.final_separation_mfd, s.r_mean_last50
     );
+    assert_eq!(s.final_state, "holding");
+    assert!(s.final_separation_mfd < 0.11, "{}", s.final_separation_mfd);
     let bad = AcquireConfig {
         candidate_interval: -1.0,
         ..AcquireConfig::default()

@@ -88,7 +88,7 @@ fn paced_1khz_camera_loses_no_frame_and_telemetry_has_every_one() {
     // channel of only 2 frames: the detection phase (several ms a frame)
     // holds the camera back through back-pressure instead of dropping.
     let mut scene = Scene::preset("single").unwrap();
-    scene.frame_period = 1e-3;
+    scene.set_frame_period(1e-3);
     let sim = Simulator::new(scene, 3).unwrap();
     let n = 1000;
     let rep = run(

@@ -66,7 +66,8 @@ pub struct Args {
     pub stage: Option<String>,
     /// Pace the simulated camera at this many frames per second of wall
     /// time; it then free-runs (stage commands act when they arrive) and
-    /// its frame period is 1/HZ unless --frame-period says otherwise.
+    /// its frame period is 1/HZ unless --frame-period says otherwise (the
+    /// scene's wind, given per frame, is scaled to keep the atmosphere).
     /// Without it the camera waits for the answer to each frame, which
     /// reproduces the in-process closed loop exactly.
     #[arg(long)]
@@ -242,14 +243,14 @@ pub fn build(a: &Args) -> anyhow::Result<ClosedLoop> {
             hz > 0.0 && hz.is_finite(),
             "--paced-hz is a frame rate above 0, got {hz}"
         );
-        scene.frame_period = 1.0 / hz;
+        scene.set_frame_period(1.0 / hz);
     }
     if let Some(p) = a.frame_period {
         anyhow::ensure!(
             p > 0.0 && p.is_finite(),
             "--frame-period is a time in seconds above 0, got {p}"
         );
-        scene.frame_period = p;
+        scene.set_frame_period(p);
     }
     Ok(ClosedLoop::new(scene, a.seed, config(a), script(a))?)
 }

@@ -321,6 +321,17 @@ impl Scene {
     }
 
     /// Check every value's range; the error names the field.
+    /// Change the camera's frame period keeping the same atmosphere: the
+    /// frozen-flow wind is given per frame, so it is scaled with the period
+    /// (a faster camera sees the same turbulence more often, not a faster
+    /// turbulence); everything else is in seconds already.
+    pub fn set_frame_period(&mut self, period: f64) {
+        if self.frame_period > 0.0 && self.frame_period.is_finite() {
+            self.turbulence.wind = self.turbulence.wind * (period / self.frame_period);
+        }
+        self.frame_period = period;
+    }
+
     pub fn validate(&self) -> Result<(), SceneError> {
         fn pos(field: &str, v: f64) -> Result<(), SceneError> {
             if v.is_finite() && v > 0.0 {
