@@ -750,7 +750,46 @@ pub fn scale_space(image: &Image, sigmas: &[f32]) -> Vec<Vec<f32>> {
 /// The scale space with single-precision accumulation (within
 /// [`fast_tolerance`] of [`scale_space`]).
 pub fn scale_space_fast(image: &Image, sigmas: &[f32]) -> Vec<Vec<f32>> {
-    scale_space_with::<f32>(image, sigmas)
+    let (ny, nx) = image.dim();
+    if !super::fastspace::supported() || nx == 0 || ny == 0 {
+        return scale_space_with::<f32>(image, sigmas);
+    }
+    let owned;
+    let img: &[f32] = match image.as_slice() {
+        Some(s) => s,
+        None => {
+            owned = image.iter().copied().collect::<Vec<f32>>();
+            &owned
+        }
+    };
+    let parts = super::fastspace::with_parts(img, nx, ny, sigmas, workers(nx, ny, sigmas), |p| {
+        (0..p.ns)
+            .map(|s| {
+                (p.lo..p.hi)
+                    .flat_map(|y| p.row(s, y).iter().copied())
+                    .collect::<Vec<f32>>()
+            })
+            .collect::<Vec<_>>()
+    });
+    (0..sigmas.len())
+        .map(|s| parts.iter().flat_map(|p| p[s].iter().copied()).collect())
+        .collect()
+}
+
+/// Threads worth using for a scale space: all cores once the work (taps ×
+/// pixels) dwarfs a thread start.
+fn workers(nx: usize, ny: usize, sigmas: &[f32]) -> usize {
+    let taps: usize = sigmas
+        .iter()
+        .map(|&s| (4.0 * s as f64 + 0.5) as usize + 1)
+        .sum();
+    if taps * nx * ny < 2_000_000 {
+        1
+    } else {
+        std::thread::available_parallelism()
+            .map(|n| n.get())
+            .unwrap_or(1)
+    }
 }
 
 fn scale_space_with<T: Lane>(image: &Image, sigmas: &[f32]) -> Vec<Vec<f32>> {
@@ -856,8 +895,6 @@ pub fn blob_log(image: &Image, params: &LogParams) -> Result<Vec<LogPeak>, Detec
         }
     };
     let sigmas = params.sigmas();
-    let ns = sigmas.len();
-    let cube = scale_space_fast(image, &sigmas);
     let m = img
         .chunks(16)
         .map(|c| {
@@ -869,69 +906,134 @@ pub fn blob_log(image: &Image, params: &LogParams) -> Result<Vec<LogPeak>, Detec
         .iter()
         .map(|&s| fast_tolerance(s, m))
         .fold(0.0f32, f32::max);
-    let thr = params.threshold as f32;
     let kernels: Vec<Kernels> = sigmas.iter().map(|&s| Kernels::new(s)).collect();
-    let exact = |s: usize, y0: usize, y1: usize, x0: usize, x1: usize| {
+    let ctx = Settle {
+        img,
+        nx,
+        ny,
+        kernels: &kernels,
+        sigmas: &sigmas,
+        thr: params.threshold as f32,
+        tol,
+    };
+    let floor = ctx.thr - tol;
+    // The peaks, and whether the cube is within 2·tol of constant.
+    let (peaks, near_constant) = if super::fastspace::supported() {
+        // Each worker screens and settles its own rows.
+        let parts =
+            super::fastspace::with_parts(img, nx, ny, &sigmas, workers(nx, ny, &sigmas), |p| {
+                let sc = p.screen(floor, 2.0 * tol);
+                let peaks: Vec<_> = sc
+                    .candidates
+                    .into_iter()
+                    .filter_map(|c| ctx.settle(c, |s, y, x| p.at(s, y, x)))
+                    .collect();
+                let first = (p.lo == 0).then(|| p.at(0, 0, 0));
+                (peaks, (sc.min, sc.max), first)
+            });
+        let first = parts.iter().find_map(|p| p.2).unwrap_or(0.0);
+        let (lo, hi) = parts
+            .iter()
+            .fold((f32::INFINITY, f32::NEG_INFINITY), |(a, b), p| {
+                (a.min(p.1.0), b.max(p.1.1))
+            });
+        let peaks: Vec<_> = parts.into_iter().flat_map(|p| p.0).collect();
+        // |v − first| ≤ 2·tol for every v: its extremes suffice (the
+        // rounded difference is monotone in v).
+        (peaks, hi - first <= 2.0 * tol && first - lo <= 2.0 * tol)
+    } else {
+        let cube = scale_space_with::<f32>(image, &sigmas);
+        let peaks: Vec<_> = candidates(&cube, nx, ny, floor, 2.0 * tol)
+            .into_iter()
+            .filter_map(|c| ctx.settle(c, |s, y, x| cube[s][y * nx + x]))
+            .collect();
+        let first = cube[0][0];
+        let constant = !cube
+            .iter()
+            .any(|p| p.iter().any(|&v| (v - first).abs() > 2.0 * tol));
+        (peaks, constant)
+    };
+    if peaks.is_empty() {
+        return Ok(Vec::new());
+    }
+    // A constant exact cube (no peaks in skimage) is within 2·tol of
+    // constant here: settle it exactly.
+    if near_constant {
+        return blob_log_exact(image, params);
+    }
+    Ok(finish(peaks, &sigmas, nx, params.overlap as f32))
+}
+
+/// What settling a candidate needs: the image, the exact kernels, the
+/// threshold and the single-precision tolerance.
+struct Settle<'a> {
+    img: &'a [f32],
+    nx: usize,
+    ny: usize,
+    kernels: &'a [Kernels],
+    sigmas: &'a [f32],
+    thr: f32,
+    tol: f32,
+}
+
+impl Settle<'_> {
+    fn exact(&self, s: usize, y0: usize, y1: usize, x0: usize, x1: usize) -> Vec<f32> {
+        let sg = self.sigmas[s];
         exact_block(
-            img,
-            nx,
-            ny,
-            &kernels[s],
-            sigmas[s] * sigmas[s],
+            self.img,
+            self.nx,
+            self.ny,
+            &self.kernels[s],
+            sg * sg,
             (y0, y1),
             (x0, x1),
         )
-    };
-    let mut peaks = Vec::new();
-    for (y, x, s, v) in candidates(&cube, nx, ny, thr - tol, 2.0 * tol) {
+    }
+
+    /// Decide a candidate voxel (row, col, scale, single-precision value)
+    /// from the single-precision cube `at(s, y, x)`: a peak with its exact
+    /// response, or `None`. Settled by the fast values when its margins
+    /// over the threshold and over all 26 neighbours exceed the tolerance,
+    /// else by its exact 3×3×3 neighbourhood.
+    fn settle(
+        &self,
+        (y, x, s, v): (usize, usize, usize, f32),
+        at: impl Fn(usize, usize, usize) -> f32,
+    ) -> Option<(usize, usize, usize, f32)> {
+        let (nx, ny, ns, tol, thr) = (self.nx, self.ny, self.sigmas.len(), self.tol, self.thr);
         let (s_lo, s_hi) = (s.saturating_sub(1), (s + 1).min(ns - 1));
         let (y_lo, y_hi) = (y.saturating_sub(1), (y + 1).min(ny - 1));
         let (x_lo, x_hi) = (x.saturating_sub(1), (x + 1).min(nx - 1));
         let mut nb_max = f32::NEG_INFINITY;
-        for (ss, plane) in cube.iter().enumerate().take(s_hi + 1).skip(s_lo) {
+        for ss in s_lo..=s_hi {
             for yy in y_lo..=y_hi {
                 for xx in x_lo..=x_hi {
                     if (ss, yy, xx) != (s, y, x) {
-                        nb_max = nb_max.max(plane[yy * nx + xx]);
+                        nb_max = nb_max.max(at(ss, yy, xx));
                     }
                 }
             }
         }
         if v > thr + tol && nb_max < v - 2.0 * tol {
             // Settled in single precision; the exact response for sorting.
-            let ve = exact(s, y, y, x, x)[0];
-            peaks.push((y, x, s, ve));
-            continue;
+            let ve = self.exact(s, y, y, x, x)[0];
+            return Some((y, x, s, ve));
         }
         // Too close to call: the exact 3×3×3 neighbourhood.
         let w = x_hi - x_lo + 1;
-        let centre = exact(s, y_lo, y_hi, x_lo, x_hi)[(y - y_lo) * w + (x - x_lo)];
+        let centre = self.exact(s, y_lo, y_hi, x_lo, x_hi)[(y - y_lo) * w + (x - x_lo)];
         let mut is_peak = centre > thr;
         for ss in s_lo..=s_hi {
             if !is_peak {
                 break;
             }
-            is_peak = exact(ss, y_lo, y_hi, x_lo, x_hi)
+            is_peak = self
+                .exact(ss, y_lo, y_hi, x_lo, x_hi)
                 .iter()
                 .all(|&n| n <= centre);
         }
-        if is_peak {
-            peaks.push((y, x, s, centre));
-        }
+        is_peak.then_some((y, x, s, centre))
     }
-    if peaks.is_empty() {
-        return Ok(Vec::new());
-    }
-    // A constant exact cube (no peaks in skimage) is within 2·tol of
-    // constant here: settle it exactly.
-    let first = cube[0][0];
-    if !cube
-        .iter()
-        .any(|p| p.iter().any(|&v| (v - first).abs() > 2.0 * tol))
-    {
-        return blob_log_exact(image, params);
-    }
-    Ok(finish(peaks, &sigmas, nx, params.overlap as f32))
 }
 
 /// Upper bound of |single-precision − exact| scale-space value for one σ

@@ -12,6 +12,7 @@
 //! metrics.
 
 pub mod blob;
+mod fastspace;
 pub mod hotpix;
 pub mod log;
 pub mod roi;

@@ -1,0 +1,596 @@
+//! The single-precision scale space behind [`blob_log`]'s screen, written
+//! for AVX-512 with fused multiply-add (the generic code in [`log`] serves
+//! other CPUs).
+//!
+//! Per σ it is the arithmetic of the generic fast path: the order-0 and
+//! order-2 vertical passes share the folded sums `I[y−k] + I[y+k]`, the
+//! horizontal passes `A = g₀ ∗ V₂` and `B = g₂ ∗ V₀` fold theirs, each
+//! output accumulated in float32, then `−σ²(A + B)`. Only the evaluation
+//! order of each output's sum differs, and the rounding-error bound
+//! [`fast_tolerance`] holds for any order of the r + 1 folded products.
+//!
+//! What makes it fast is the memory order. The rows are split between the
+//! cores (each does every σ on its share), in bands of 16 rows. A band's
+//! vertical passes run over strips of 64 columns (eight accumulators of 16
+//! lanes hide the FMA latency; a strip's 2r + 16 source rows stay in L1),
+//! from a copy of the image with 64-byte aligned rows. Each 16×16 tile of
+//! their output is transposed in registers, so that the horizontal passes
+//! also run along aligned vectors, lanes being the band's 16 rows; the
+//! 'reflect' border becomes a copy of whole vectors, and the results are
+//! transposed back into the planes' rows.
+//!
+//! [`blob_log`]: super::log::blob_log
+//! [`log`]: super::log
+//! [`fast_tolerance`]: super::log::fast_tolerance
+
+use super::log::{Kernels, reflect};
+
+/// Rows per band: the lanes of one register.
+const BAND: usize = 16;
+/// Columns per vertical strip: four registers.
+const STRIP: usize = 64;
+
+/// Whether this CPU runs the kernels here (AVX-512F and FMA).
+pub(crate) fn supported() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        std::is_x86_feature_detected!("avx512f") && std::is_x86_feature_detected!("fma")
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
+    }
+}
+
+/// One σ's kernels in float32 (weights rounded from scipy's double ones).
+struct Taps {
+    r: usize,
+    g0: Vec<f32>,
+    g2: Vec<f32>,
+    /// −σ² (float32): `(A + B)·(−σ²)` is `−(A + B)·σ²` bit for bit.
+    neg_s2: f32,
+}
+
+/// Sixteen floats on a 64-byte boundary.
+#[derive(Clone, Copy)]
+#[repr(C, align(64))]
+struct Block([f32; 16]);
+
+/// What every worker reads.
+struct Shared<'a> {
+    /// The image, rows padded to a multiple of 16 floats.
+    img: &'a [Block],
+    nx: usize,
+    ny: usize,
+    taps: Vec<Taps>,
+    rmax: usize,
+    /// `reflect(i − rmax, ny)·` (padded row length) for i in 0..ny + 2·rmax.
+    row_off: Vec<usize>,
+    /// `reflect(c − rmax, nx)` for c in 0..nx + 2·rmax.
+    col_src: Vec<usize>,
+}
+
+/// Offset of column 0 in a stored cube row; columns −1 and nx hold the
+/// 'nearest' border (copies of columns 0 and nx − 1) for the peak screen.
+const OFF: usize = 16;
+
+/// Buffers kept between calls on one thread (allocating them afresh each
+/// frame costs more than filling them: the pages come back zeroed from
+/// the kernel every time).
+#[derive(Default)]
+struct Scratch {
+    img: Vec<Block>,
+    parts: Vec<Vec<f32>>,
+}
+
+thread_local! {
+    static SCRATCH: std::cell::RefCell<Scratch> = std::cell::RefCell::default();
+}
+
+/// One worker's rows of the single-precision cube: rows `lo..hi` are its
+/// own, and it also holds their neighbour rows `lo − 1` and `hi` (when in
+/// the image), so that it can screen its rows for peaks by itself.
+pub(crate) struct Part<'a> {
+    cube: &'a [f32],
+    pub nx: usize,
+    pub ny: usize,
+    pub ns: usize,
+    /// Own rows.
+    pub lo: usize,
+    pub hi: usize,
+    /// Stored rows (own rows and their neighbours).
+    elo: usize,
+    ehi: usize,
+    stride: usize,
+}
+
+impl Part<'_> {
+    #[inline]
+    fn row_start(&self, s: usize, y: usize) -> usize {
+        (s * (self.ehi - self.elo) + (y - self.elo)) * self.stride + OFF
+    }
+
+    /// The row `y` (in `elo..ehi`) of plane `s`.
+    #[inline]
+    pub fn row(&self, s: usize, y: usize) -> &[f32] {
+        let a = self.row_start(s, y);
+        &self.cube[a..a + self.nx]
+    }
+
+    /// The value of voxel (row y, column x, scale s); y within one row of
+    /// the own rows.
+    #[inline]
+    pub fn at(&self, s: usize, y: usize, x: usize) -> f32 {
+        self.cube[self.row_start(s, y) + x]
+    }
+
+    /// Voxels of the own rows above `floor` with no neighbour of their
+    /// 3×3×3 neighbourhood ('nearest' edges) above `v + slack`: (row, col,
+    /// scale, single-precision value), in (scale, row, col) order; and the
+    /// minimum and maximum over the own rows of every plane.
+    pub fn screen(&self, floor: f32, slack: f32) -> Screen {
+        let mut out = Screen {
+            candidates: Vec::new(),
+            min: f32::INFINITY,
+            max: f32::NEG_INFINITY,
+        };
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: a `Part` only exists when `supported()`.
+        unsafe {
+            x86::screen(self, floor, slack, &mut out)
+        };
+        #[cfg(not(target_arch = "x86_64"))]
+        let _ = (floor, slack);
+        out
+    }
+}
+
+/// What [`Part::screen`] finds.
+pub(crate) struct Screen {
+    /// (row, col, scale, single-precision value).
+    pub candidates: Vec<(usize, usize, usize, f32)>,
+    pub min: f32,
+    pub max: f32,
+}
+
+/// Build the single-precision cube of `img` (row-major, `nx` columns) for
+/// `sigmas` with the rows split over `threads` workers, and run `f` on each
+/// worker's [`Part`] in that worker. Results in row order. Call only when
+/// [`supported`]; `img` must be finite and non-empty.
+pub(crate) fn with_parts<R: Send>(
+    img: &[f32],
+    nx: usize,
+    ny: usize,
+    sigmas: &[f32],
+    threads: usize,
+    f: impl Fn(&Part) -> R + Sync,
+) -> Vec<R> {
+    SCRATCH.with(|cell| match cell.try_borrow_mut() {
+        Ok(mut scratch) => build(img, nx, ny, sigmas, threads, &f, &mut scratch),
+        // Re-entered on this thread (f calling back): fresh buffers.
+        Err(_) => build(img, nx, ny, sigmas, threads, &f, &mut Scratch::default()),
+    })
+}
+
+fn build<R: Send>(
+    img: &[f32],
+    nx: usize,
+    ny: usize,
+    sigmas: &[f32],
+    threads: usize,
+    f: &(impl Fn(&Part) -> R + Sync),
+    scratch: &mut Scratch,
+) -> Vec<R> {
+    let taps: Vec<Taps> = sigmas
+        .iter()
+        .map(|&s| {
+            let k = Kernels::new(s);
+            Taps {
+                r: k.r,
+                g0: k.g0.iter().map(|&w| w as f32).collect(),
+                g2: k.g2.iter().map(|&w| w as f32).collect(),
+                neg_s2: -(s * s),
+            }
+        })
+        .collect();
+    let rmax = taps.iter().map(|t| t.r).max().unwrap_or(0);
+    let bpr = nx.div_ceil(16);
+    let stride = 16 * bpr;
+    let Scratch { img: padded, parts } = scratch;
+    padded.clear();
+    padded.resize(bpr * ny, Block([0.0; 16]));
+    for (b, c) in padded
+        .chunks_exact_mut(bpr)
+        .zip(img.chunks_exact(nx))
+        .flat_map(|(prow, row)| prow.iter_mut().zip(row.chunks(16)))
+    {
+        b.0[..c.len()].copy_from_slice(c);
+    }
+    let sh = Shared {
+        img: padded,
+        nx,
+        ny,
+        rmax,
+        row_off: (0..ny + 2 * rmax)
+            .map(|i| reflect(i as isize - rmax as isize, ny) * stride)
+            .collect(),
+        col_src: (0..nx + 2 * rmax)
+            .map(|c| reflect(c as isize - rmax as isize, nx))
+            .collect(),
+        taps,
+    };
+    let threads = threads.clamp(1, ny);
+    let ranges: Vec<(usize, usize)> = (0..threads)
+        .map(|t| (ny * t / threads, ny * (t + 1) / threads))
+        .collect();
+    if parts.len() < threads {
+        parts.resize_with(threads, Vec::new);
+    }
+    let (first, others) = parts[..threads].split_at_mut(1);
+    let mut results: Vec<Option<R>> = std::thread::scope(|sc| {
+        let handles: Vec<_> = others
+            .iter_mut()
+            .enumerate()
+            .map(|(i, buf)| {
+                let (sh, range) = (&sh, ranges[i + 1]);
+                sc.spawn(move || work(sh, range, buf, f))
+            })
+            .collect();
+        let mut res = vec![Some(work(&sh, ranges[0], &mut first[0], f))];
+        // A worker only runs the loops below; if one panicked, its rows
+        // are redone on this thread (the same panic would surface here).
+        res.extend(handles.into_iter().map(|h| h.join().ok()));
+        res
+    });
+    for (t, r) in results.iter_mut().enumerate() {
+        if r.is_none() {
+            *r = Some(work(&sh, ranges[t], &mut parts[t], f));
+        }
+    }
+    results.into_iter().flatten().collect()
+}
+
+/// One worker: its rows (and their neighbours) of every plane into `buf`,
+/// then `f` on them.
+fn work<R>(
+    sh: &Shared,
+    (lo, hi): (usize, usize),
+    buf: &mut Vec<f32>,
+    f: &impl Fn(&Part) -> R,
+) -> R {
+    let (nx, ny, ns) = (sh.nx, sh.ny, sh.taps.len());
+    let elo = lo.saturating_sub(1);
+    let ehi = (hi + 1).min(ny);
+    let stride = nx.div_ceil(16) * 16 + 2 * OFF;
+    let need = ns * (ehi - elo) * stride;
+    if buf.len() < need {
+        buf.resize(need, 0.0);
+    }
+    #[cfg(target_arch = "x86_64")]
+    // SAFETY: only reached when `supported()` (AVX-512F and FMA); `buf`
+    // holds every stored row.
+    unsafe {
+        x86::compute(sh, elo, ehi, stride, buf)
+    };
+    f(&Part {
+        cube: buf,
+        nx,
+        ny,
+        ns,
+        lo,
+        hi,
+        elo,
+        ehi,
+        stride,
+    })
+}
+
+#[cfg(target_arch = "x86_64")]
+mod x86 {
+    use super::{BAND, OFF, Part, STRIP, Shared, Taps};
+    use std::arch::x86_64::*;
+
+    /// Lane mask of `valid` leading lanes (0..=16).
+    #[inline(always)]
+    fn mask(valid: usize) -> __mmask16 {
+        ((1u32 << valid.min(16)) - 1) as __mmask16
+    }
+
+    /// Transpose 16 registers (rows) into 16 registers (columns).
+    #[inline(always)]
+    pub(super) fn transpose(r: &mut [__m512; 16]) {
+        // SAFETY: register-only AVX-512F operations; callers are compiled
+        // with the feature enabled.
+        unsafe {
+            let mut t = [_mm512_setzero_ps(); 16];
+            for k in 0..8 {
+                t[2 * k] = _mm512_unpacklo_ps(r[2 * k], r[2 * k + 1]);
+                t[2 * k + 1] = _mm512_unpackhi_ps(r[2 * k], r[2 * k + 1]);
+            }
+            for q in 0..4 {
+                let b = 4 * q;
+                r[b] = _mm512_shuffle_ps::<0x44>(t[b], t[b + 2]);
+                r[b + 1] = _mm512_shuffle_ps::<0xEE>(t[b], t[b + 2]);
+                r[b + 2] = _mm512_shuffle_ps::<0x44>(t[b + 1], t[b + 3]);
+                r[b + 3] = _mm512_shuffle_ps::<0xEE>(t[b + 1], t[b + 3]);
+            }
+            for h in 0..2 {
+                let b = 8 * h;
+                for i in 0..4 {
+                    t[b + i] = _mm512_shuffle_f32x4::<0x88>(r[b + i], r[b + 4 + i]);
+                    t[b + 4 + i] = _mm512_shuffle_f32x4::<0xDD>(r[b + i], r[b + 4 + i]);
+                }
+            }
+            for i in 0..8 {
+                r[i] = _mm512_shuffle_f32x4::<0x88>(t[i], t[8 + i]);
+                r[8 + i] = _mm512_shuffle_f32x4::<0xDD>(t[i], t[8 + i]);
+            }
+        }
+    }
+
+    /// Transpose for tests: 16 rows of 16 floats.
+    #[cfg(test)]
+    #[target_feature(enable = "avx512f")]
+    pub(super) fn transpose_rows(m: &mut [[f32; 16]; 16]) {
+        let mut r = [_mm512_setzero_ps(); 16];
+        for (ri, row) in r.iter_mut().zip(m.iter()) {
+            // SAFETY: `row` holds 16 floats.
+            *ri = unsafe { _mm512_loadu_ps(row.as_ptr()) };
+        }
+        transpose(&mut r);
+        for (ri, row) in r.iter().zip(m.iter_mut()) {
+            // SAFETY: as above.
+            unsafe { _mm512_storeu_ps(row.as_mut_ptr(), *ri) };
+        }
+    }
+
+    /// Rows `elo..ehi` of every plane into `buf` (plane s, row y at
+    /// `((s·(ehi − elo) + y − elo)·stride + OFF`), with the 'nearest'
+    /// border columns −1 and nx.
+    #[target_feature(enable = "avx512f,fma")]
+    pub(super) unsafe fn compute(
+        sh: &Shared,
+        elo: usize,
+        ehi: usize,
+        stride: usize,
+        buf: &mut [f32],
+    ) {
+        let (nx, ny, rmax) = (sh.nx, sh.ny, sh.rmax);
+        let rows_all = ehi - elo;
+        let nxs = nx.div_ceil(STRIP) * STRIP;
+        // Transposed band rows: entry rmax + x holds column x of the band's
+        // 16 rows; columns −r..0 and nx..nx + r hold the reflected border,
+        // and the tail up to a whole strip (+ rmax) is read but unused.
+        let len = nxs + 2 * rmax + 16;
+        let zero = _mm512_setzero_ps();
+        let mut t0 = vec![zero; len];
+        let mut t2 = vec![zero; len];
+        let mut tile0 = [[zero; 4]; BAND];
+        let mut tile2 = [[zero; 4]; BAND];
+        let img = sh.img.as_ptr() as *const f32;
+        for (si, t) in sh.taps.iter().enumerate() {
+            let plane = &mut buf[si * rows_all * stride..(si + 1) * rows_all * stride];
+            for y0 in (elo..ehi).step_by(BAND) {
+                let rows = (ehi - y0).min(BAND);
+                for x0 in (0..nx).step_by(STRIP) {
+                    let mut m = [0; 4];
+                    for (i, mi) in m.iter_mut().enumerate() {
+                        *mi = mask(nx.saturating_sub(x0 + 16 * i));
+                    }
+                    for (i, (a0, a2)) in tile0.iter_mut().zip(tile2.iter_mut()).enumerate() {
+                        if i < rows {
+                            // SAFETY: `row_off` names rows of the padded
+                            // image, whose rows hold every unmasked lane.
+                            unsafe { vertical(sh, img, t, y0 + i, x0, m, a0, a2) };
+                        } else {
+                            // Past the stored rows: never stored.
+                            *a0 = [zero; 4];
+                            *a2 = [zero; 4];
+                        }
+                    }
+                    for q in 0..4 {
+                        let mut r0 = [zero; 16];
+                        let mut r2 = [zero; 16];
+                        for i in 0..BAND {
+                            r0[i] = tile0[i][q];
+                            r2[i] = tile2[i][q];
+                        }
+                        transpose(&mut r0);
+                        transpose(&mut r2);
+                        let o = rmax + x0 + 16 * q;
+                        t0[o..o + 16].copy_from_slice(&r0);
+                        t2[o..o + 16].copy_from_slice(&r2);
+                    }
+                }
+                for k in 1..=t.r {
+                    let (l, rr) = (rmax - k, rmax + nx - 1 + k);
+                    t0[l] = t0[rmax + sh.col_src[l]];
+                    t2[l] = t2[rmax + sh.col_src[l]];
+                    t0[rr] = t0[rmax + sh.col_src[rr]];
+                    t2[rr] = t2[rmax + sh.col_src[rr]];
+                }
+                for x0 in (0..nx).step_by(16) {
+                    let mut o = [zero; 16];
+                    for c in (0..16).step_by(4) {
+                        let a = rmax + x0 + c - t.r;
+                        let v = horizontal4(t, &t0[a..], &t2[a..]);
+                        o[c..c + 4].copy_from_slice(&v);
+                    }
+                    transpose(&mut o);
+                    let m = mask(nx - x0);
+                    for (i, v) in o.iter().enumerate().take(rows) {
+                        let at = (y0 + i - elo) * stride + OFF + x0;
+                        let dst = &mut plane[at..at + 16];
+                        // SAFETY: `dst` holds 16 floats.
+                        unsafe { _mm512_mask_storeu_ps(dst.as_mut_ptr(), m, *v) };
+                    }
+                }
+                for i in 0..rows {
+                    let row = &mut plane[(y0 + i - elo) * stride..(y0 + i - elo + 1) * stride];
+                    row[OFF - 1] = row[OFF];
+                    row[OFF + nx] = row[OFF + nx - 1];
+                }
+            }
+        }
+        let _ = ny;
+    }
+
+    /// [`Part::screen`], sixteen columns at a time.
+    #[target_feature(enable = "avx512f")]
+    pub(super) unsafe fn screen(p: &Part, floor: f32, slack: f32, out: &mut super::Screen) {
+        let (nx, ns) = (p.nx, p.ns);
+        let vfloor = _mm512_set1_ps(floor);
+        let vslack = _mm512_set1_ps(slack);
+        let mut vmin = _mm512_set1_ps(f32::INFINITY);
+        let mut vmax = _mm512_set1_ps(f32::NEG_INFINITY);
+        for s in 0..ns {
+            let (s_lo, s_hi) = (s.saturating_sub(1), (s + 1).min(ns - 1));
+            for y in p.lo..p.hi {
+                let (y_lo, y_hi) = (y.saturating_sub(1), (y + 1).min(p.ny - 1));
+                let c = p.row_start(s, y);
+                for x0 in (0..nx).step_by(16) {
+                    let valid = mask(nx - x0);
+                    // SAFETY: a stored row holds OFF + 16·⌈nx/16⌉ + OFF
+                    // floats from its start, so every load below (columns
+                    // x0 − 1 .. x0 + 17) is inside it.
+                    unsafe {
+                        let v = _mm512_loadu_ps(p.cube.as_ptr().add(c + x0));
+                        vmin = _mm512_mask_min_ps(vmin, valid, vmin, v);
+                        vmax = _mm512_mask_max_ps(vmax, valid, vmax, v);
+                        let above = _mm512_mask_cmp_ps_mask::<_CMP_GT_OQ>(valid, v, vfloor);
+                        if above == 0 {
+                            continue;
+                        }
+                        let mut m = v;
+                        for ss in s_lo..=s_hi {
+                            for yy in y_lo..=y_hi {
+                                let q = p.cube.as_ptr().add(p.row_start(ss, yy) + x0);
+                                m = _mm512_max_ps(m, _mm512_loadu_ps(q.sub(1)));
+                                m = _mm512_max_ps(m, _mm512_loadu_ps(q));
+                                m = _mm512_max_ps(m, _mm512_loadu_ps(q.add(1)));
+                            }
+                        }
+                        let lim = _mm512_add_ps(v, vslack);
+                        let mut ok = _mm512_mask_cmp_ps_mask::<_CMP_LE_OQ>(above, m, lim);
+                        while ok != 0 {
+                            let l = ok.trailing_zeros() as usize;
+                            ok &= ok - 1;
+                            out.candidates.push((y, x0 + l, s, p.cube[c + x0 + l]));
+                        }
+                    }
+                }
+            }
+        }
+        out.min = _mm512_reduce_min_ps(vmin);
+        out.max = _mm512_reduce_max_ps(vmax);
+    }
+
+    /// Order-0 and order-2 vertical passes of row `y`, columns x0..x0 + 64
+    /// (lanes past the row masked off, giving 0).
+    #[inline(always)]
+    #[allow(clippy::too_many_arguments)]
+    unsafe fn vertical(
+        sh: &Shared,
+        img: *const f32,
+        t: &Taps,
+        y: usize,
+        x0: usize,
+        m: [__mmask16; 4],
+        o0: &mut [__m512; 4],
+        o2: &mut [__m512; 4],
+    ) {
+        let base = img.wrapping_add(x0);
+        let yy = y + sh.rmax;
+        // SAFETY (whole body): row offsets index rows of the padded image;
+        // masked lanes are never read.
+        unsafe {
+            let pc = base.wrapping_add(sh.row_off[yy]);
+            let (w00, w20) = (_mm512_set1_ps(t.g0[0]), _mm512_set1_ps(t.g2[0]));
+            let mut a0 = [_mm512_setzero_ps(); 4];
+            let mut a2 = [_mm512_setzero_ps(); 4];
+            for i in 0..4 {
+                let c = _mm512_maskz_load_ps(m[i], pc.wrapping_add(16 * i));
+                a0[i] = _mm512_mul_ps(c, w00);
+                a2[i] = _mm512_mul_ps(c, w20);
+            }
+            for j in (1..=t.r).rev() {
+                let pa = base.wrapping_add(*sh.row_off.get_unchecked(yy - j));
+                let pb = base.wrapping_add(*sh.row_off.get_unchecked(yy + j));
+                let w0 = _mm512_set1_ps(*t.g0.get_unchecked(j));
+                let w2 = _mm512_set1_ps(*t.g2.get_unchecked(j));
+                for i in 0..4 {
+                    let s = _mm512_add_ps(
+                        _mm512_maskz_load_ps(m[i], pa.wrapping_add(16 * i)),
+                        _mm512_maskz_load_ps(m[i], pb.wrapping_add(16 * i)),
+                    );
+                    a0[i] = _mm512_fmadd_ps(s, w0, a0[i]);
+                    a2[i] = _mm512_fmadd_ps(s, w2, a2[i]);
+                }
+            }
+            *o0 = a0;
+            *o2 = a2;
+        }
+    }
+
+    /// Horizontal passes of four consecutive columns, lanes = the band's
+    /// rows: `A = g₀ ∗ V₂`, `B = g₂ ∗ V₀`, returned as `(A + B)·(−σ²)`.
+    /// `p0`, `p2` start r entries left of the first column.
+    #[inline(always)]
+    fn horizontal4(t: &Taps, p0: &[__m512], p2: &[__m512]) -> [__m512; 4] {
+        let r = t.r;
+        let (p0, p2) = (&p0[..2 * r + 4], &p2[..2 * r + 4]);
+        // SAFETY: register arithmetic (AVX-512F, FMA: callers are compiled
+        // with both); the slices were bounds-checked above.
+        unsafe {
+            let (wa0, wb0) = (_mm512_set1_ps(t.g0[0]), _mm512_set1_ps(t.g2[0]));
+            let mut aa = [_mm512_setzero_ps(); 4];
+            let mut ab = [_mm512_setzero_ps(); 4];
+            for i in 0..4 {
+                aa[i] = _mm512_mul_ps(*p2.get_unchecked(r + i), wa0);
+                ab[i] = _mm512_mul_ps(*p0.get_unchecked(r + i), wb0);
+            }
+            for j in (1..=r).rev() {
+                let wa = _mm512_set1_ps(*t.g0.get_unchecked(j));
+                let wb = _mm512_set1_ps(*t.g2.get_unchecked(j));
+                for i in 0..4 {
+                    let sa =
+                        _mm512_add_ps(*p2.get_unchecked(r + i - j), *p2.get_unchecked(r + i + j));
+                    let sb =
+                        _mm512_add_ps(*p0.get_unchecked(r + i - j), *p0.get_unchecked(r + i + j));
+                    aa[i] = _mm512_fmadd_ps(sa, wa, aa[i]);
+                    ab[i] = _mm512_fmadd_ps(sb, wb, ab[i]);
+                }
+            }
+            let ns2 = _mm512_set1_ps(t.neg_s2);
+            for i in 0..4 {
+                aa[i] = _mm512_mul_ps(_mm512_add_ps(aa[i], ab[i]), ns2);
+            }
+            aa
+        }
+    }
+}
+
+#[cfg(all(test, target_arch = "x86_64"))]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn transpose_16x16() {
+        if !supported() {
+            return;
+        }
+        let mut m = [[0.0f32; 16]; 16];
+        for (i, row) in m.iter_mut().enumerate() {
+            for (j, v) in row.iter_mut().enumerate() {
+                *v = (16 * i + j) as f32;
+            }
+        }
+        // SAFETY: AVX-512F checked above.
+        unsafe { x86::transpose_rows(&mut m) };
+        for (i, row) in m.iter().enumerate() {
+            for (j, &v) in row.iter().enumerate() {
+                assert_eq!(v, (16 * j + i) as f32, "({i}, {j})");
+            }
+        }
+    }
+}
