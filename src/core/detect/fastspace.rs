@@ -197,14 +197,17 @@ fn build<R: Send>(
     let bpr = nx.div_ceil(16);
     let stride = 16 * bpr;
     let Scratch { img: padded, parts } = scratch;
-    padded.clear();
     padded.resize(bpr * ny, Block([0.0; 16]));
-    for (b, c) in padded
-        .chunks_exact_mut(bpr)
-        .zip(img.chunks_exact(nx))
-        .flat_map(|(prow, row)| prow.iter_mut().zip(row.chunks(16)))
-    {
-        b.0[..c.len()].copy_from_slice(c);
+    for (prow, row) in padded.chunks_exact_mut(bpr).zip(img.chunks_exact(nx)) {
+        let (full, tail) = row.split_at(nx / 16 * 16);
+        for (b, c) in prow.iter_mut().zip(full.chunks_exact(16)) {
+            b.0.copy_from_slice(c);
+        }
+        if !tail.is_empty() {
+            let b = &mut prow[bpr - 1].0;
+            b[..tail.len()].copy_from_slice(tail);
+            b[tail.len()..].fill(0.0);
+        }
     }
     let sh = Shared {
         img: padded,
@@ -448,15 +451,28 @@ mod x86 {
             for y in p.lo..p.hi {
                 let (y_lo, y_hi) = (y.saturating_sub(1), (y + 1).min(p.ny - 1));
                 let c = p.row_start(s, y);
+                let row = &p.cube[c..c + nx];
+                // Extremes, and whether anything is above the floor: a
+                // tight pass over the row.
+                let mut any = 0u32;
                 for x0 in (0..nx).step_by(16) {
                     let valid = mask(nx - x0);
                     // SAFETY: a stored row holds OFF + 16·⌈nx/16⌉ + OFF
-                    // floats from its start, so every load below (columns
-                    // x0 − 1 .. x0 + 17) is inside it.
+                    // floats from its start.
+                    let v = unsafe { _mm512_loadu_ps(p.cube.as_ptr().add(c + x0)) };
+                    vmin = _mm512_mask_min_ps(vmin, valid, vmin, v);
+                    vmax = _mm512_mask_max_ps(vmax, valid, vmax, v);
+                    any |= _mm512_mask_cmp_ps_mask::<_CMP_GT_OQ>(valid, v, vfloor) as u32;
+                }
+                if any == 0 {
+                    continue;
+                }
+                for x0 in (0..nx).step_by(16) {
+                    let valid = mask(nx - x0);
+                    // SAFETY: as above; the neighbour loads (columns
+                    // x0 − 1 .. x0 + 17) stay inside the stored rows.
                     unsafe {
                         let v = _mm512_loadu_ps(p.cube.as_ptr().add(c + x0));
-                        vmin = _mm512_mask_min_ps(vmin, valid, vmin, v);
-                        vmax = _mm512_mask_max_ps(vmax, valid, vmax, v);
                         let above = _mm512_mask_cmp_ps_mask::<_CMP_GT_OQ>(valid, v, vfloor);
                         if above == 0 {
                             continue;
@@ -475,7 +491,7 @@ mod x86 {
                         while ok != 0 {
                             let l = ok.trailing_zeros() as usize;
                             ok &= ok - 1;
-                            out.candidates.push((y, x0 + l, s, p.cube[c + x0 + l]));
+                            out.candidates.push((y, x0 + l, s, row[x0 + l]));
                         }
                     }
                 }

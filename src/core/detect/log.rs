@@ -895,13 +895,12 @@ pub fn blob_log(image: &Image, params: &LogParams) -> Result<Vec<LogPeak>, Detec
         }
     };
     let sigmas = params.sigmas();
-    let m = img
-        .chunks(16)
-        .map(|c| {
-            c.iter()
-                .fold(0.0f32, |a, &v| if v.abs() > a { v.abs() } else { a })
-        })
-        .fold(0.0f32, f32::max);
+    // max |pixel|: on finite floats the order of |v|'s bits is that of |v|
+    // (a form that vectorises).
+    let m = f32::from_bits(
+        img.iter()
+            .fold(0u32, |a, v| a.max(v.to_bits() & 0x7fff_ffff)),
+    );
     let tol = sigmas
         .iter()
         .map(|&s| fast_tolerance(s, m))

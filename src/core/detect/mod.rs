@@ -66,6 +66,15 @@ pub(crate) fn check_image(image: &Image) -> Result<(), DetectError> {
     if nx == 0 || ny == 0 {
         return Err(DetectError::Empty { nx, ny });
     }
+    // A branch-free screen first (it vectorises): exponent bits all set
+    // means NaN or infinite.
+    if let Some(s) = image.as_slice()
+        && s.iter().fold(0u32, |a, v| {
+            a | ((v.to_bits() & 0x7f80_0000 == 0x7f80_0000) as u32)
+        }) == 0
+    {
+        return Ok(());
+    }
     if let Some(((y, x), v)) = image.indexed_iter().find(|(_, v)| !v.is_finite()) {
         return Err(DetectError::NonFinite { x, y, value: *v });
     }
