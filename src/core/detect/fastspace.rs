@@ -371,6 +371,7 @@ mod x86 {
         let mut tile0 = [[zero; 4]; BAND];
         let mut tile2 = [[zero; 4]; BAND];
         let img = sh.img.as_ptr() as *const f32;
+        let stride_img = nx.div_ceil(16) * 16;
         for (si, t) in sh.taps.iter().enumerate() {
             let plane = &mut buf[si * rows_all * stride..(si + 1) * rows_all * stride];
             for y0 in (elo..ehi).step_by(BAND) {
@@ -380,11 +381,19 @@ mod x86 {
                     for (i, mi) in m.iter_mut().enumerate() {
                         *mi = mask(nx.saturating_sub(x0 + 16 * i));
                     }
+                    // A whole strip inside the padded rows: plain loads.
+                    let full = x0 + STRIP <= stride_img;
                     for (i, (a0, a2)) in tile0.iter_mut().zip(tile2.iter_mut()).enumerate() {
                         if i < rows {
                             // SAFETY: `row_off` names rows of the padded
                             // image, whose rows hold every unmasked lane.
-                            unsafe { vertical(sh, img, t, y0 + i, x0, m, a0, a2) };
+                            unsafe {
+                                if full {
+                                    vertical::<false>(sh, img, t, y0 + i, x0, m, a0, a2)
+                                } else {
+                                    vertical::<true>(sh, img, t, y0 + i, x0, m, a0, a2)
+                                }
+                            };
                         } else {
                             // Past the stored rows: never stored.
                             *a0 = [zero; 4];
@@ -401,8 +410,14 @@ mod x86 {
                         transpose(&mut r0);
                         transpose(&mut r2);
                         let o = rmax + x0 + 16 * q;
-                        t0[o..o + 16].copy_from_slice(&r0);
-                        t2[o..o + 16].copy_from_slice(&r2);
+                        // Register stores (a slice copy would call memmove).
+                        for (c, (&v0, &v2)) in r0.iter().zip(&r2).enumerate() {
+                            // SAFETY: o + 16 ≤ len (o ≤ rmax + nxs − 16).
+                            unsafe {
+                                _mm512_store_ps(t0.as_mut_ptr().add(o + c) as *mut f32, v0);
+                                _mm512_store_ps(t2.as_mut_ptr().add(o + c) as *mut f32, v2);
+                            }
+                        }
                     }
                 }
                 for k in 1..=t.r {
@@ -417,7 +432,9 @@ mod x86 {
                     for c in (0..16).step_by(4) {
                         let a = rmax + x0 + c - t.r;
                         let v = horizontal4(t, &t0[a..], &t2[a..]);
-                        o[c..c + 4].copy_from_slice(&v);
+                        for (d, &w) in o[c..c + 4].iter_mut().zip(&v) {
+                            *d = w;
+                        }
                     }
                     transpose(&mut o);
                     let m = mask(nx - x0);
@@ -505,7 +522,7 @@ mod x86 {
     /// (lanes past the row masked off, giving 0).
     #[inline(always)]
     #[allow(clippy::too_many_arguments)]
-    unsafe fn vertical(
+    unsafe fn vertical<const MASKED: bool>(
         sh: &Shared,
         img: *const f32,
         t: &Taps,
@@ -525,7 +542,7 @@ mod x86 {
             let mut a0 = [_mm512_setzero_ps(); 4];
             let mut a2 = [_mm512_setzero_ps(); 4];
             for i in 0..4 {
-                let c = _mm512_maskz_load_ps(m[i], pc.wrapping_add(16 * i));
+                let c = load::<MASKED>(m[i], pc.wrapping_add(16 * i));
                 a0[i] = _mm512_mul_ps(c, w00);
                 a2[i] = _mm512_mul_ps(c, w20);
             }
@@ -536,8 +553,8 @@ mod x86 {
                 let w2 = _mm512_set1_ps(*t.g2.get_unchecked(j));
                 for i in 0..4 {
                     let s = _mm512_add_ps(
-                        _mm512_maskz_load_ps(m[i], pa.wrapping_add(16 * i)),
-                        _mm512_maskz_load_ps(m[i], pb.wrapping_add(16 * i)),
+                        load::<MASKED>(m[i], pa.wrapping_add(16 * i)),
+                        load::<MASKED>(m[i], pb.wrapping_add(16 * i)),
                     );
                     a0[i] = _mm512_fmadd_ps(s, w0, a0[i]);
                     a2[i] = _mm512_fmadd_ps(s, w2, a2[i]);
@@ -545,6 +562,20 @@ mod x86 {
             }
             *o0 = a0;
             *o2 = a2;
+        }
+    }
+
+    /// An aligned load of 16 floats, masked (zeroing) when `MASKED`.
+    #[inline(always)]
+    unsafe fn load<const MASKED: bool>(m: __mmask16, p: *const f32) -> __m512 {
+        // SAFETY: the caller guarantees the unmasked lanes are readable and
+        // `p` is 64-byte aligned.
+        unsafe {
+            if MASKED {
+                _mm512_maskz_load_ps(m, p)
+            } else {
+                _mm512_load_ps(p)
+            }
         }
     }
 
@@ -565,17 +596,44 @@ mod x86 {
                 aa[i] = _mm512_mul_ps(*p2.get_unchecked(r + i), wa0);
                 ab[i] = _mm512_mul_ps(*p0.get_unchecked(r + i), wb0);
             }
+            // Sliding windows: entries r + i − j (left) and r + i + j
+            // (right) of the four columns; one new load per side and tap.
+            let mut l2 = [
+                *p2.get_unchecked(0),
+                *p2.get_unchecked(1),
+                *p2.get_unchecked(2),
+                *p2.get_unchecked(3),
+            ];
+            let mut l0 = [
+                *p0.get_unchecked(0),
+                *p0.get_unchecked(1),
+                *p0.get_unchecked(2),
+                *p0.get_unchecked(3),
+            ];
+            let mut h2 = [
+                *p2.get_unchecked(2 * r),
+                *p2.get_unchecked(2 * r + 1),
+                *p2.get_unchecked(2 * r + 2),
+                *p2.get_unchecked(2 * r + 3),
+            ];
+            let mut h0 = [
+                *p0.get_unchecked(2 * r),
+                *p0.get_unchecked(2 * r + 1),
+                *p0.get_unchecked(2 * r + 2),
+                *p0.get_unchecked(2 * r + 3),
+            ];
             for j in (1..=r).rev() {
                 let wa = _mm512_set1_ps(*t.g0.get_unchecked(j));
                 let wb = _mm512_set1_ps(*t.g2.get_unchecked(j));
                 for i in 0..4 {
-                    let sa =
-                        _mm512_add_ps(*p2.get_unchecked(r + i - j), *p2.get_unchecked(r + i + j));
-                    let sb =
-                        _mm512_add_ps(*p0.get_unchecked(r + i - j), *p0.get_unchecked(r + i + j));
-                    aa[i] = _mm512_fmadd_ps(sa, wa, aa[i]);
-                    ab[i] = _mm512_fmadd_ps(sb, wb, ab[i]);
+                    aa[i] = _mm512_fmadd_ps(_mm512_add_ps(l2[i], h2[i]), wa, aa[i]);
+                    ab[i] = _mm512_fmadd_ps(_mm512_add_ps(l0[i], h0[i]), wb, ab[i]);
                 }
+                // Entries r − j + 4 ≤ r + 3 and r + j − 1 ≥ r: in range.
+                l2 = [l2[1], l2[2], l2[3], *p2.get_unchecked(r - j + 4)];
+                l0 = [l0[1], l0[2], l0[3], *p0.get_unchecked(r - j + 4)];
+                h2 = [*p2.get_unchecked(r + j - 1), h2[0], h2[1], h2[2]];
+                h0 = [*p0.get_unchecked(r + j - 1), h0[0], h0[1], h0[2]];
             }
             let ns2 = _mm512_set1_ps(t.neg_s2);
             for i in 0..4 {

@@ -148,6 +148,18 @@ impl Padded {
         Self { w, data }
     }
 
+    /// Set pixel (row y, col x) of the `ny × nx` image, and its mirrored
+    /// copies in the border.
+    fn set(&mut self, y: usize, x: usize, ny: usize, nx: usize, v: f32) {
+        let rows = (0..PAD).chain(ny + PAD..ny + 2 * PAD).chain([y + PAD]);
+        for yy in rows.filter(|&yy| mirror(yy as isize - PAD as isize, ny) == y) {
+            let cols = (0..PAD).chain(nx + PAD..nx + 2 * PAD).chain([x + PAD]);
+            for xx in cols.filter(|&xx| mirror(xx as isize - PAD as isize, nx) == x) {
+                self.data[yy * self.w + xx] = v;
+            }
+        }
+    }
+
     #[inline]
     fn at(&self, x: usize, y: usize, dx: isize, dy: isize) -> f32 {
         let xx = (x + PAD) as isize + dx;
@@ -265,8 +277,9 @@ fn replace(image: &mut Image, flagged: &BTreeSet<(usize, usize)>) {
     }
 }
 
-/// Pixels failing the per-frame test, as (row, col), with the noise σ used.
-fn frame_outliers(image: &Image, prm: &HotPixelParams) -> (BTreeSet<(usize, usize)>, f64) {
+/// Pixels failing the per-frame test, as (row, col), with the noise σ used
+/// and the padded image.
+fn frame_outliers(image: &Image, prm: &HotPixelParams) -> (BTreeSet<(usize, usize)>, f64, Padded) {
     let (ny, nx) = image.dim();
     let sigma = noise_sigma(image);
     let p = Padded::new(image);
@@ -313,20 +326,19 @@ fn frame_outliers(image: &Image, prm: &HotPixelParams) -> (BTreeSet<(usize, usiz
             }
         }
     }
-    (out, sigma)
+    (out, sigma, p)
 }
 
 /// Second pass: neighbours of corrected pixels, retested on the corrected
 /// image (a hot pixel next to a hotter one is not above all its neighbours
 /// until that one is gone).
 fn second_pass(
-    image: &Image,
+    p: &Padded,
+    (ny, nx): (usize, usize),
     flagged: &BTreeSet<(usize, usize)>,
     sigma: f64,
     prm: &HotPixelParams,
 ) -> BTreeSet<(usize, usize)> {
-    let (ny, nx) = image.dim();
-    let p = Padded::new(image);
     let mut more = BTreeSet::new();
     for &(y, x) in flagged {
         for dy in -1..=1isize {
@@ -336,7 +348,7 @@ fn second_pass(
                     continue;
                 }
                 let (yy, xx) = (yy as usize, xx as usize);
-                if !flagged.contains(&(yy, xx)) && is_hot(&p, xx, yy, sigma, prm) {
+                if !flagged.contains(&(yy, xx)) && is_hot(p, xx, yy, sigma, prm) {
                     more.insert((yy, xx));
                 }
             }
@@ -369,10 +381,15 @@ fn correct_set(
     if image.is_empty() {
         return (BTreeSet::new(), BTreeSet::new());
     }
-    let (found, sigma) = frame_outliers(image, prm);
+    let (found, sigma, mut padded) = frame_outliers(image, prm);
     let mut flagged: BTreeSet<(usize, usize)> = found.union(extra).copied().collect();
     replace(image, &flagged);
-    let more = second_pass(image, &flagged, sigma, prm);
+    // The second pass sees the corrected image: patch the padded copy.
+    let dim = image.dim();
+    for &(y, x) in &flagged {
+        padded.set(y, x, dim.0, dim.1, image[[y, x]]);
+    }
+    let more = second_pass(&padded, dim, &flagged, sigma, prm);
     let mut detected = found;
     if !more.is_empty() {
         replace(image, &more);
@@ -479,6 +496,26 @@ mod tests {
     fn mirror_101() {
         let got: Vec<usize> = (-3..7).map(|i| mirror(i, 4)).collect();
         assert_eq!(got, vec![3, 2, 1, 0, 1, 2, 3, 2, 1, 0]);
+    }
+
+    #[test]
+    fn patching_the_padded_copy_equals_padding_the_patched_image() {
+        for (ny, nx) in [(1, 1), (1, 4), (2, 3), (3, 2), (5, 7), (8, 8)] {
+            let mut img = Image::from_shape_fn((ny, nx), |(y, x)| (y * 31 + x * 7) as f32);
+            let mut p = Padded::new(&img);
+            for (y, x) in [
+                (0, 0),
+                (ny - 1, nx - 1),
+                (ny / 2, 0),
+                (0, nx / 2),
+                (ny - 1, 0),
+            ] {
+                let v = -1.0 - (y * nx + x) as f32;
+                img[[y, x]] = v;
+                p.set(y, x, ny, nx, v);
+            }
+            assert_eq!(p.data, Padded::new(&img).data, "{ny}×{nx}");
+        }
     }
 
     #[test]
