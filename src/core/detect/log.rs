@@ -1049,7 +1049,45 @@ pub fn fast_tolerance(sigma: f32, m: f32) -> f32 {
 
 /// Exact scale-space values (scipy's arithmetic) of one σ on the rows
 /// `ys.0..=ys.1` and columns `xs.0..=xs.1`, row-major.
+///
+/// Each value goes through exactly scipy's operations in scipy's order;
+/// the vertical pass runs tap by tap over all the columns it needs (so the
+/// columns vectorise, compiled for AVX-512 where the CPU has it: element-
+/// wise double arithmetic, never fused, rounds the same in any lane).
 pub(crate) fn exact_block(
+    img: &[f32],
+    nx: usize,
+    ny: usize,
+    k: &Kernels,
+    s2: f32,
+    ys: (usize, usize),
+    xs: (usize, usize),
+) -> Vec<f32> {
+    #[cfg(target_arch = "x86_64")]
+    if std::is_x86_feature_detected!("avx512f") {
+        // SAFETY: the CPU has AVX-512F; the function is safe Rust compiled
+        // with it.
+        return unsafe { exact_block_avx512(img, nx, ny, k, s2, ys, xs) };
+    }
+    exact_block_body(img, nx, ny, k, s2, ys, xs)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+fn exact_block_avx512(
+    img: &[f32],
+    nx: usize,
+    ny: usize,
+    k: &Kernels,
+    s2: f32,
+    ys: (usize, usize),
+    xs: (usize, usize),
+) -> Vec<f32> {
+    exact_block_body(img, nx, ny, k, s2, ys, xs)
+}
+
+#[inline(always)]
+fn exact_block_body(
     img: &[f32],
     nx: usize,
     ny: usize,
@@ -1060,31 +1098,47 @@ pub(crate) fn exact_block(
 ) -> Vec<f32> {
     let r = k.r;
     let w = xs.1 - xs.0 + 1;
+    let ncol = w + 2 * r;
     let mut out = Vec::with_capacity(w * (ys.1 - ys.0 + 1));
-    let mut p0 = vec![0.0f64; w + 2 * r];
-    let mut p2 = vec![0.0f64; w + 2 * r];
-    let cols: Vec<usize> = (0..w + 2 * r)
-        .map(|j| reflect(xs.0 as isize - r as isize + j as isize, nx))
-        .collect();
-    let mut taps: Vec<(usize, usize)> = Vec::with_capacity(r);
+    let mut p0 = vec![0.0f64; ncol];
+    let mut p2 = vec![0.0f64; ncol];
+    // The columns the vertical pass needs: contiguous away from the border.
+    let first = xs.0 as isize - r as isize;
+    let contiguous = first >= 0 && xs.1 + r < nx;
+    let cols: Vec<usize> = (0..ncol).map(|j| reflect(first + j as isize, nx)).collect();
+    let mut ga = vec![0.0f32; ncol];
+    let mut gb = vec![0.0f32; ncol];
     for y in ys.0..=ys.1 {
-        taps.clear();
-        for jj in (1..=r).rev() {
-            let ya = reflect(y as isize - jj as isize, ny);
-            let yb = reflect(y as isize + jj as isize, ny);
-            taps.push((ya * nx, yb * nx));
-        }
+        let row = &img[y * nx..(y + 1) * nx];
         for (j, &xx) in cols.iter().enumerate() {
-            let c = img[y * nx + xx] as f64;
-            let (mut a0, mut a2) = (c * k.g0[0], c * k.g2[0]);
-            for (t, &(oa, ob)) in taps.iter().enumerate() {
-                let jj = r - t;
-                let sum = img[oa + xx] as f64 + img[ob + xx] as f64;
-                a0 += sum * k.g0[jj];
-                a2 += sum * k.g2[jj];
+            let c = row[xx] as f64;
+            p0[j] = c * k.g0[0];
+            p2[j] = c * k.g2[0];
+        }
+        // Outermost tap first, as scipy.
+        for jj in (1..=r).rev() {
+            let ya = reflect(y as isize - jj as isize, ny) * nx;
+            let yb = reflect(y as isize + jj as isize, ny) * nx;
+            let (ra, rb): (&[f32], &[f32]) = if contiguous {
+                let o = first as usize;
+                (&img[ya + o..ya + o + ncol], &img[yb + o..yb + o + ncol])
+            } else {
+                for (j, &xx) in cols.iter().enumerate() {
+                    ga[j] = img[ya + xx];
+                    gb[j] = img[yb + xx];
+                }
+                (&ga, &gb)
+            };
+            let (w0, w2) = (k.g0[jj], k.g2[jj]);
+            for (((a0, a2), &va), &vb) in p0.iter_mut().zip(p2.iter_mut()).zip(ra).zip(rb) {
+                let sum = va as f64 + vb as f64;
+                *a0 += sum * w0;
+                *a2 += sum * w2;
             }
-            p0[j] = (a0 as f32) as f64;
-            p2[j] = (a2 as f32) as f64;
+        }
+        for (a0, a2) in p0.iter_mut().zip(p2.iter_mut()) {
+            *a0 = (*a0 as f32) as f64;
+            *a2 = (*a2 as f32) as f64;
         }
         for x in 0..w {
             let c = x + r;
