@@ -783,12 +783,16 @@ fn workers(nx: usize, ny: usize, sigmas: &[f32]) -> usize {
         .iter()
         .map(|&s| (4.0 * s as f64 + 0.5) as usize + 1)
         .sum();
+    // Asking the system costs ~10 µs (it reads the cgroup limits): once.
+    static CORES: std::sync::OnceLock<usize> = std::sync::OnceLock::new();
     if taps * nx * ny < 2_000_000 {
         1
     } else {
-        std::thread::available_parallelism()
-            .map(|n| n.get())
-            .unwrap_or(1)
+        *CORES.get_or_init(|| {
+            std::thread::available_parallelism()
+                .map(|n| n.get())
+                .unwrap_or(1)
+        })
     }
 }
 
