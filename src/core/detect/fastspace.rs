@@ -154,7 +154,8 @@ pub(crate) struct Screen {
 }
 
 /// Build the single-precision cube of `img` (row-major, `nx` columns) for
-/// `sigmas` with the rows split over `threads` workers, and run `f` on each
+/// `sigmas` (`kernels`: their `Kernels`) with the rows split over `threads`
+/// workers, and run `f` on each
 /// worker's [`Part`] in that worker. Results in row order. Call only when
 /// [`supported`]; `img` must be finite and non-empty.
 pub(crate) fn with_parts<R: Send>(
@@ -162,35 +163,45 @@ pub(crate) fn with_parts<R: Send>(
     nx: usize,
     ny: usize,
     sigmas: &[f32],
+    kernels: &[Kernels],
     threads: usize,
     f: impl Fn(&Part) -> R + Sync,
 ) -> Vec<R> {
     SCRATCH.with(|cell| match cell.try_borrow_mut() {
-        Ok(mut scratch) => build(img, nx, ny, sigmas, threads, &f, &mut scratch),
+        Ok(mut scratch) => build(img, nx, ny, sigmas, kernels, threads, &f, &mut scratch),
         // Re-entered on this thread (f calling back): fresh buffers.
-        Err(_) => build(img, nx, ny, sigmas, threads, &f, &mut Scratch::default()),
+        Err(_) => build(
+            img,
+            nx,
+            ny,
+            sigmas,
+            kernels,
+            threads,
+            &f,
+            &mut Scratch::default(),
+        ),
     })
 }
 
+#[allow(clippy::too_many_arguments)]
 fn build<R: Send>(
     img: &[f32],
     nx: usize,
     ny: usize,
     sigmas: &[f32],
+    kernels: &[Kernels],
     threads: usize,
     f: &(impl Fn(&Part) -> R + Sync),
     scratch: &mut Scratch,
 ) -> Vec<R> {
     let taps: Vec<Taps> = sigmas
         .iter()
-        .map(|&s| {
-            let k = Kernels::new(s);
-            Taps {
-                r: k.r,
-                g0: k.g0.iter().map(|&w| w as f32).collect(),
-                g2: k.g2.iter().map(|&w| w as f32).collect(),
-                neg_s2: -(s * s),
-            }
+        .zip(kernels)
+        .map(|(&s, k)| Taps {
+            r: k.r,
+            g0: k.g0.iter().map(|&w| w as f32).collect(),
+            g2: k.g2.iter().map(|&w| w as f32).collect(),
+            neg_s2: -(s * s),
         })
         .collect();
     let rmax = taps.iter().map(|t| t.r).max().unwrap_or(0);

@@ -762,15 +762,24 @@ pub fn scale_space_fast(image: &Image, sigmas: &[f32]) -> Vec<Vec<f32>> {
             &owned
         }
     };
-    let parts = super::fastspace::with_parts(img, nx, ny, sigmas, workers(nx, ny, sigmas), |p| {
-        (0..p.ns)
-            .map(|s| {
-                (p.lo..p.hi)
-                    .flat_map(|y| p.row(s, y).iter().copied())
-                    .collect::<Vec<f32>>()
-            })
-            .collect::<Vec<_>>()
-    });
+    let kernels: Vec<Kernels> = sigmas.iter().map(|&s| Kernels::new(s)).collect();
+    let parts = super::fastspace::with_parts(
+        img,
+        nx,
+        ny,
+        sigmas,
+        &kernels,
+        workers(nx, ny, sigmas),
+        |p| {
+            (0..p.ns)
+                .map(|s| {
+                    (p.lo..p.hi)
+                        .flat_map(|y| p.row(s, y).iter().copied())
+                        .collect::<Vec<f32>>()
+                })
+                .collect::<Vec<_>>()
+        },
+    );
     (0..sigmas.len())
         .map(|s| parts.iter().flat_map(|p| p[s].iter().copied()).collect())
         .collect()
@@ -905,11 +914,12 @@ pub fn blob_log(image: &Image, params: &LogParams) -> Result<Vec<LogPeak>, Detec
         img.iter()
             .fold(0u32, |a, v| a.max(v.to_bits() & 0x7fff_ffff)),
     );
+    let kernels: Vec<Kernels> = sigmas.iter().map(|&s| Kernels::new(s)).collect();
     let tol = sigmas
         .iter()
-        .map(|&s| fast_tolerance(s, m))
+        .zip(&kernels)
+        .map(|(&s, k)| tolerance_of(k, s, m))
         .fold(0.0f32, f32::max);
-    let kernels: Vec<Kernels> = sigmas.iter().map(|&s| Kernels::new(s)).collect();
     let ctx = Settle {
         img,
         nx,
@@ -923,8 +933,14 @@ pub fn blob_log(image: &Image, params: &LogParams) -> Result<Vec<LogPeak>, Detec
     // The peaks, and whether the cube is within 2·tol of constant.
     let (peaks, near_constant) = if super::fastspace::supported() {
         // Each worker screens and settles its own rows.
-        let parts =
-            super::fastspace::with_parts(img, nx, ny, &sigmas, workers(nx, ny, &sigmas), |p| {
+        let parts = super::fastspace::with_parts(
+            img,
+            nx,
+            ny,
+            &sigmas,
+            &kernels,
+            workers(nx, ny, &sigmas),
+            |p| {
                 let sc = p.screen(floor, 2.0 * tol);
                 let peaks: Vec<_> = sc
                     .candidates
@@ -933,7 +949,8 @@ pub fn blob_log(image: &Image, params: &LogParams) -> Result<Vec<LogPeak>, Detec
                     .collect();
                 let first = (p.lo == 0).then(|| p.at(0, 0, 0));
                 (peaks, (sc.min, sc.max), first)
-            });
+            },
+        );
         let first = parts.iter().find_map(|p| p.2).unwrap_or(0.0);
         let (lo, hi) = parts
             .iter()
@@ -1044,7 +1061,11 @@ impl Settle<'_> {
 /// two 1-D passes (γ ≈ (r + 6)·u per pass times the kernels' absolute
 /// sums), of the sum A + B and of the σ² product, doubled for margin.
 pub fn fast_tolerance(sigma: f32, m: f32) -> f32 {
-    let k = Kernels::new(sigma);
+    tolerance_of(&Kernels::new(sigma), sigma, m)
+}
+
+/// [`fast_tolerance`] with σ's kernels at hand.
+fn tolerance_of(k: &Kernels, sigma: f32, m: f32) -> f32 {
     let w2: f64 = k.g2[0].abs() + 2.0 * k.g2[1..].iter().map(|v| v.abs()).sum::<f64>();
     let s2 = (sigma * sigma) as f64;
     let u = f32::EPSILON as f64 / 2.0;
