@@ -37,12 +37,15 @@
 //! and over all 26 neighbours exceed that bound; the rest, and the response
 //! of every peak (it decides the order), are recomputed exactly in scipy's
 //! arithmetic. [`blob_log_exact`] does everything exactly; the tests check
-//! the two agree. The scales are split over the available cores
-//! (`std::thread::scope`); each pass runs row by row over column blocks
-//! whose accumulators stay in registers, compiled for the baseline and, on
-//! x86-64, for AVX2 and AVX-512, chosen at run time. Vectorising element-wise
-//! double arithmetic (without fusing) changes no rounding, so every exact
-//! path gives the same bits.
+//! the two agree. On CPUs with AVX-512 the single-precision cube comes from
+//! [`fastspace`](super::fastspace): the rows are split over the cores, and
+//! each core screens and settles its own rows. Elsewhere, and for the exact
+//! cube, the scales are split over the cores (`std::thread::scope`); each
+//! pass runs row by row over column blocks whose accumulators stay in
+//! registers, compiled for the baseline and, on x86-64, for AVX2 and
+//! AVX-512, chosen at run time. Vectorising element-wise double arithmetic
+//! (without fusing) changes no rounding, so every exact path gives the same
+//! bits.
 
 use serde::{Deserialize, Serialize};
 
