@@ -38,7 +38,7 @@
 //! of every peak (it decides the order), are recomputed exactly in scipy's
 //! arithmetic. [`blob_log_exact`] does everything exactly; the tests check
 //! the two agree. On CPUs with AVX-512 the single-precision cube comes from
-//! [`fastspace`](super::fastspace): the rows are split over the cores, and
+//! the `fastspace` module: the rows are split over the cores, and
 //! each core screens and settles its own rows. Elsewhere, and for the exact
 //! cube, the scales are split over the cores (`std::thread::scope`); each
 //! pass runs row by row over column blocks whose accumulators stay in
