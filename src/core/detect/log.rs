@@ -37,12 +37,15 @@
 //! and over all 26 neighbours exceed that bound; the rest, and the response
 //! of every peak (it decides the order), are recomputed exactly in scipy's
 //! arithmetic. [`blob_log_exact`] does everything exactly; the tests check
-//! the two agree. The scales are split over the available cores
-//! (`std::thread::scope`); each pass runs row by row over column blocks
-//! whose accumulators stay in registers, compiled for the baseline and, on
-//! x86-64, for AVX2 and AVX-512, chosen at run time. Vectorising element-wise
-//! double arithmetic (without fusing) changes no rounding, so every exact
-//! path gives the same bits.
+//! the two agree. On CPUs with AVX-512 the single-precision cube comes from
+//! the `fastspace` module: the rows are split over the cores, and
+//! each core screens and settles its own rows. Elsewhere, and for the exact
+//! cube, the scales are split over the cores (`std::thread::scope`); each
+//! pass runs row by row over column blocks whose accumulators stay in
+//! registers, compiled for the baseline and, on x86-64, for AVX2 and
+//! AVX-512, chosen at run time. Vectorising element-wise double arithmetic
+//! (without fusing) changes no rounding, so every exact path gives the same
+//! bits.
 
 use serde::{Deserialize, Serialize};
 
@@ -750,7 +753,59 @@ pub fn scale_space(image: &Image, sigmas: &[f32]) -> Vec<Vec<f32>> {
 /// The scale space with single-precision accumulation (within
 /// [`fast_tolerance`] of [`scale_space`]).
 pub fn scale_space_fast(image: &Image, sigmas: &[f32]) -> Vec<Vec<f32>> {
-    scale_space_with::<f32>(image, sigmas)
+    let (ny, nx) = image.dim();
+    if !super::fastspace::supported() || nx == 0 || ny == 0 {
+        return scale_space_with::<f32>(image, sigmas);
+    }
+    let owned;
+    let img: &[f32] = match image.as_slice() {
+        Some(s) => s,
+        None => {
+            owned = image.iter().copied().collect::<Vec<f32>>();
+            &owned
+        }
+    };
+    let kernels: Vec<Kernels> = sigmas.iter().map(|&s| Kernels::new(s)).collect();
+    let parts = super::fastspace::with_parts(
+        img,
+        nx,
+        ny,
+        sigmas,
+        &kernels,
+        workers(nx, ny, sigmas),
+        |p| {
+            (0..p.ns)
+                .map(|s| {
+                    (p.lo..p.hi)
+                        .flat_map(|y| p.row(s, y).iter().copied())
+                        .collect::<Vec<f32>>()
+                })
+                .collect::<Vec<_>>()
+        },
+    );
+    (0..sigmas.len())
+        .map(|s| parts.iter().flat_map(|p| p[s].iter().copied()).collect())
+        .collect()
+}
+
+/// Threads worth using for a scale space: all cores once the work (taps ×
+/// pixels) dwarfs a thread start.
+fn workers(nx: usize, ny: usize, sigmas: &[f32]) -> usize {
+    let taps: usize = sigmas
+        .iter()
+        .map(|&s| (4.0 * s as f64 + 0.5) as usize + 1)
+        .sum();
+    // Asking the system costs ~10 µs (it reads the cgroup limits): once.
+    static CORES: std::sync::OnceLock<usize> = std::sync::OnceLock::new();
+    if taps * nx * ny < 2_000_000 {
+        1
+    } else {
+        *CORES.get_or_init(|| {
+            std::thread::available_parallelism()
+                .map(|n| n.get())
+                .unwrap_or(1)
+        })
+    }
 }
 
 fn scale_space_with<T: Lane>(image: &Image, sigmas: &[f32]) -> Vec<Vec<f32>> {
@@ -856,82 +911,152 @@ pub fn blob_log(image: &Image, params: &LogParams) -> Result<Vec<LogPeak>, Detec
         }
     };
     let sigmas = params.sigmas();
-    let ns = sigmas.len();
-    let cube = scale_space_fast(image, &sigmas);
-    let m = img
-        .chunks(16)
-        .map(|c| {
-            c.iter()
-                .fold(0.0f32, |a, &v| if v.abs() > a { v.abs() } else { a })
-        })
-        .fold(0.0f32, f32::max);
+    // max |pixel|: on finite floats the order of |v|'s bits is that of |v|
+    // (a form that vectorises).
+    let m = f32::from_bits(
+        img.iter()
+            .fold(0u32, |a, v| a.max(v.to_bits() & 0x7fff_ffff)),
+    );
+    let kernels: Vec<Kernels> = sigmas.iter().map(|&s| Kernels::new(s)).collect();
     let tol = sigmas
         .iter()
-        .map(|&s| fast_tolerance(s, m))
+        .zip(&kernels)
+        .map(|(&s, k)| tolerance_of(k, s, m))
         .fold(0.0f32, f32::max);
-    let thr = params.threshold as f32;
-    let kernels: Vec<Kernels> = sigmas.iter().map(|&s| Kernels::new(s)).collect();
-    let exact = |s: usize, y0: usize, y1: usize, x0: usize, x1: usize| {
-        exact_block(
+    let ctx = Settle {
+        img,
+        nx,
+        ny,
+        kernels: &kernels,
+        sigmas: &sigmas,
+        thr: params.threshold as f32,
+        tol,
+    };
+    let floor = ctx.thr - tol;
+    // The peaks, and whether the cube is within 2·tol of constant.
+    let (peaks, near_constant) = if super::fastspace::supported() {
+        // Each worker screens and settles its own rows.
+        let parts = super::fastspace::with_parts(
             img,
             nx,
             ny,
-            &kernels[s],
-            sigmas[s] * sigmas[s],
+            &sigmas,
+            &kernels,
+            workers(nx, ny, &sigmas),
+            |p| {
+                let sc = p.screen(floor, 2.0 * tol);
+                let peaks: Vec<_> = sc
+                    .candidates
+                    .into_iter()
+                    .filter_map(|c| ctx.settle(c, |s, y, x| p.at(s, y, x)))
+                    .collect();
+                let first = (p.lo == 0).then(|| p.at(0, 0, 0));
+                (peaks, (sc.min, sc.max), first)
+            },
+        );
+        let first = parts.iter().find_map(|p| p.2).unwrap_or(0.0);
+        let (lo, hi) = parts
+            .iter()
+            .fold((f32::INFINITY, f32::NEG_INFINITY), |(a, b), p| {
+                (a.min(p.1.0), b.max(p.1.1))
+            });
+        let peaks: Vec<_> = parts.into_iter().flat_map(|p| p.0).collect();
+        // |v − first| ≤ 2·tol for every v: its extremes suffice (the
+        // rounded difference is monotone in v).
+        (peaks, hi - first <= 2.0 * tol && first - lo <= 2.0 * tol)
+    } else {
+        let cube = scale_space_with::<f32>(image, &sigmas);
+        let peaks: Vec<_> = candidates(&cube, nx, ny, floor, 2.0 * tol)
+            .into_iter()
+            .filter_map(|c| ctx.settle(c, |s, y, x| cube[s][y * nx + x]))
+            .collect();
+        let first = cube[0][0];
+        let constant = !cube
+            .iter()
+            .any(|p| p.iter().any(|&v| (v - first).abs() > 2.0 * tol));
+        (peaks, constant)
+    };
+    if peaks.is_empty() {
+        return Ok(Vec::new());
+    }
+    // A constant exact cube (no peaks in skimage) is within 2·tol of
+    // constant here: settle it exactly.
+    if near_constant {
+        return blob_log_exact(image, params);
+    }
+    Ok(finish(peaks, &sigmas, nx, params.overlap as f32))
+}
+
+/// What settling a candidate needs: the image, the exact kernels, the
+/// threshold and the single-precision tolerance.
+struct Settle<'a> {
+    img: &'a [f32],
+    nx: usize,
+    ny: usize,
+    kernels: &'a [Kernels],
+    sigmas: &'a [f32],
+    thr: f32,
+    tol: f32,
+}
+
+impl Settle<'_> {
+    fn exact(&self, s: usize, y0: usize, y1: usize, x0: usize, x1: usize) -> Vec<f32> {
+        let sg = self.sigmas[s];
+        exact_block(
+            self.img,
+            self.nx,
+            self.ny,
+            &self.kernels[s],
+            sg * sg,
             (y0, y1),
             (x0, x1),
         )
-    };
-    let mut peaks = Vec::new();
-    for (y, x, s, v) in candidates(&cube, nx, ny, thr - tol, 2.0 * tol) {
+    }
+
+    /// Decide a candidate voxel (row, col, scale, single-precision value)
+    /// from the single-precision cube `at(s, y, x)`: a peak with its exact
+    /// response, or `None`. Settled by the fast values when its margins
+    /// over the threshold and over all 26 neighbours exceed the tolerance,
+    /// else by its exact 3×3×3 neighbourhood.
+    fn settle(
+        &self,
+        (y, x, s, v): (usize, usize, usize, f32),
+        at: impl Fn(usize, usize, usize) -> f32,
+    ) -> Option<(usize, usize, usize, f32)> {
+        let (nx, ny, ns, tol, thr) = (self.nx, self.ny, self.sigmas.len(), self.tol, self.thr);
         let (s_lo, s_hi) = (s.saturating_sub(1), (s + 1).min(ns - 1));
         let (y_lo, y_hi) = (y.saturating_sub(1), (y + 1).min(ny - 1));
         let (x_lo, x_hi) = (x.saturating_sub(1), (x + 1).min(nx - 1));
         let mut nb_max = f32::NEG_INFINITY;
-        for (ss, plane) in cube.iter().enumerate().take(s_hi + 1).skip(s_lo) {
+        for ss in s_lo..=s_hi {
             for yy in y_lo..=y_hi {
                 for xx in x_lo..=x_hi {
                     if (ss, yy, xx) != (s, y, x) {
-                        nb_max = nb_max.max(plane[yy * nx + xx]);
+                        nb_max = nb_max.max(at(ss, yy, xx));
                     }
                 }
             }
         }
         if v > thr + tol && nb_max < v - 2.0 * tol {
             // Settled in single precision; the exact response for sorting.
-            let ve = exact(s, y, y, x, x)[0];
-            peaks.push((y, x, s, ve));
-            continue;
+            let ve = self.exact(s, y, y, x, x)[0];
+            return Some((y, x, s, ve));
         }
         // Too close to call: the exact 3×3×3 neighbourhood.
         let w = x_hi - x_lo + 1;
-        let centre = exact(s, y_lo, y_hi, x_lo, x_hi)[(y - y_lo) * w + (x - x_lo)];
+        let centre = self.exact(s, y_lo, y_hi, x_lo, x_hi)[(y - y_lo) * w + (x - x_lo)];
         let mut is_peak = centre > thr;
         for ss in s_lo..=s_hi {
             if !is_peak {
                 break;
             }
-            is_peak = exact(ss, y_lo, y_hi, x_lo, x_hi)
+            is_peak = self
+                .exact(ss, y_lo, y_hi, x_lo, x_hi)
                 .iter()
                 .all(|&n| n <= centre);
         }
-        if is_peak {
-            peaks.push((y, x, s, centre));
-        }
+        is_peak.then_some((y, x, s, centre))
     }
-    if peaks.is_empty() {
-        return Ok(Vec::new());
-    }
-    // A constant exact cube (no peaks in skimage) is within 2·tol of
-    // constant here: settle it exactly.
-    let first = cube[0][0];
-    if !cube
-        .iter()
-        .any(|p| p.iter().any(|&v| (v - first).abs() > 2.0 * tol))
-    {
-        return blob_log_exact(image, params);
-    }
-    Ok(finish(peaks, &sigmas, nx, params.overlap as f32))
 }
 
 /// Upper bound of |single-precision − exact| scale-space value for one σ
@@ -939,7 +1064,11 @@ pub fn blob_log(image: &Image, params: &LogParams) -> Result<Vec<LogPeak>, Detec
 /// two 1-D passes (γ ≈ (r + 6)·u per pass times the kernels' absolute
 /// sums), of the sum A + B and of the σ² product, doubled for margin.
 pub fn fast_tolerance(sigma: f32, m: f32) -> f32 {
-    let k = Kernels::new(sigma);
+    tolerance_of(&Kernels::new(sigma), sigma, m)
+}
+
+/// [`fast_tolerance`] with σ's kernels at hand.
+fn tolerance_of(k: &Kernels, sigma: f32, m: f32) -> f32 {
     let w2: f64 = k.g2[0].abs() + 2.0 * k.g2[1..].iter().map(|v| v.abs()).sum::<f64>();
     let s2 = (sigma * sigma) as f64;
     let u = f32::EPSILON as f64 / 2.0;
@@ -948,7 +1077,45 @@ pub fn fast_tolerance(sigma: f32, m: f32) -> f32 {
 
 /// Exact scale-space values (scipy's arithmetic) of one σ on the rows
 /// `ys.0..=ys.1` and columns `xs.0..=xs.1`, row-major.
+///
+/// Each value goes through exactly scipy's operations in scipy's order;
+/// the vertical pass runs tap by tap over all the columns it needs (so the
+/// columns vectorise, compiled for AVX-512 where the CPU has it: element-
+/// wise double arithmetic, never fused, rounds the same in any lane).
 pub(crate) fn exact_block(
+    img: &[f32],
+    nx: usize,
+    ny: usize,
+    k: &Kernels,
+    s2: f32,
+    ys: (usize, usize),
+    xs: (usize, usize),
+) -> Vec<f32> {
+    #[cfg(target_arch = "x86_64")]
+    if std::is_x86_feature_detected!("avx512f") {
+        // SAFETY: the CPU has AVX-512F; the function is safe Rust compiled
+        // with it.
+        return unsafe { exact_block_avx512(img, nx, ny, k, s2, ys, xs) };
+    }
+    exact_block_body(img, nx, ny, k, s2, ys, xs)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+fn exact_block_avx512(
+    img: &[f32],
+    nx: usize,
+    ny: usize,
+    k: &Kernels,
+    s2: f32,
+    ys: (usize, usize),
+    xs: (usize, usize),
+) -> Vec<f32> {
+    exact_block_body(img, nx, ny, k, s2, ys, xs)
+}
+
+#[inline(always)]
+fn exact_block_body(
     img: &[f32],
     nx: usize,
     ny: usize,
@@ -959,31 +1126,47 @@ pub(crate) fn exact_block(
 ) -> Vec<f32> {
     let r = k.r;
     let w = xs.1 - xs.0 + 1;
+    let ncol = w + 2 * r;
     let mut out = Vec::with_capacity(w * (ys.1 - ys.0 + 1));
-    let mut p0 = vec![0.0f64; w + 2 * r];
-    let mut p2 = vec![0.0f64; w + 2 * r];
-    let cols: Vec<usize> = (0..w + 2 * r)
-        .map(|j| reflect(xs.0 as isize - r as isize + j as isize, nx))
-        .collect();
-    let mut taps: Vec<(usize, usize)> = Vec::with_capacity(r);
+    let mut p0 = vec![0.0f64; ncol];
+    let mut p2 = vec![0.0f64; ncol];
+    // The columns the vertical pass needs: contiguous away from the border.
+    let first = xs.0 as isize - r as isize;
+    let contiguous = first >= 0 && xs.1 + r < nx;
+    let cols: Vec<usize> = (0..ncol).map(|j| reflect(first + j as isize, nx)).collect();
+    let mut ga = vec![0.0f32; ncol];
+    let mut gb = vec![0.0f32; ncol];
     for y in ys.0..=ys.1 {
-        taps.clear();
-        for jj in (1..=r).rev() {
-            let ya = reflect(y as isize - jj as isize, ny);
-            let yb = reflect(y as isize + jj as isize, ny);
-            taps.push((ya * nx, yb * nx));
-        }
+        let row = &img[y * nx..(y + 1) * nx];
         for (j, &xx) in cols.iter().enumerate() {
-            let c = img[y * nx + xx] as f64;
-            let (mut a0, mut a2) = (c * k.g0[0], c * k.g2[0]);
-            for (t, &(oa, ob)) in taps.iter().enumerate() {
-                let jj = r - t;
-                let sum = img[oa + xx] as f64 + img[ob + xx] as f64;
-                a0 += sum * k.g0[jj];
-                a2 += sum * k.g2[jj];
+            let c = row[xx] as f64;
+            p0[j] = c * k.g0[0];
+            p2[j] = c * k.g2[0];
+        }
+        // Outermost tap first, as scipy.
+        for jj in (1..=r).rev() {
+            let ya = reflect(y as isize - jj as isize, ny) * nx;
+            let yb = reflect(y as isize + jj as isize, ny) * nx;
+            let (ra, rb): (&[f32], &[f32]) = if contiguous {
+                let o = first as usize;
+                (&img[ya + o..ya + o + ncol], &img[yb + o..yb + o + ncol])
+            } else {
+                for (j, &xx) in cols.iter().enumerate() {
+                    ga[j] = img[ya + xx];
+                    gb[j] = img[yb + xx];
+                }
+                (&ga, &gb)
+            };
+            let (w0, w2) = (k.g0[jj], k.g2[jj]);
+            for (((a0, a2), &va), &vb) in p0.iter_mut().zip(p2.iter_mut()).zip(ra).zip(rb) {
+                let sum = va as f64 + vb as f64;
+                *a0 += sum * w0;
+                *a2 += sum * w2;
             }
-            p0[j] = (a0 as f32) as f64;
-            p2[j] = (a2 as f32) as f64;
+        }
+        for (a0, a2) in p0.iter_mut().zip(p2.iter_mut()) {
+            *a0 = (*a0 as f32) as f64;
+            *a2 = (*a2 as f32) as f64;
         }
         for x in 0..w {
             let c = x + r;
