@@ -250,12 +250,14 @@ fn live_interface_skips_frames_but_the_recording_has_every_one() {
         last_stats = Some(u.stats);
         std::thread::sleep(Duration::from_millis(3));
         if seen.len() == 5 {
-            // Paused: no new frame is made (one may be on its way).
+            // Paused: the source checks before each frame, so at most the
+            // frame it was making when asked is still finished, however
+            // slow the machine.
             control.pause(true);
-            std::thread::sleep(Duration::from_millis(100));
             let a = Counters::get(&counters.produced);
             std::thread::sleep(Duration::from_millis(200));
-            assert_eq!(Counters::get(&counters.produced), a, "paused");
+            let b = Counters::get(&counters.produced);
+            assert!(b <= a + 1, "paused at {a}, then {b} frames made");
             live.link.control.send(Control::Pause(false)).unwrap();
         }
     }
