@@ -10,7 +10,9 @@ mod synth;
 
 use ndarray::Array2;
 use rand::RngExt;
-use smfcouple::core::detect::log::{fast_tolerance, scale_space, scale_space_fast};
+use smfcouple::core::detect::log::{
+    fast_tolerance, scale_space, scale_space_fast, scale_space_screened,
+};
 use smfcouple::core::detect::{LogParams, blob_log, blob_log_exact};
 use smfcouple::core::sim::scene::Scene;
 use smfcouple::core::sim::simulator::Simulator;
@@ -65,6 +67,68 @@ fn the_fast_scale_space_stays_within_its_tolerance() {
     // The bound is not vacuous: the two differ, by a fraction of it.
     println!("largest difference / tolerance: {worst:.3}");
     assert!(worst > 0.0 && worst < 1.0);
+}
+
+/// The tiles `blob_log` leaves out (−∞) are really below its level: their
+/// exact responses are under `below + 2·tol`, every other voxel is the
+/// full fast cube's, and on sky-dominated frames most tiles are left out.
+#[test]
+fn skipped_tiles_are_below_the_level_and_the_rest_is_unchanged() {
+    let sigmas = LogParams::default().sigmas();
+    let mut frames: Vec<(String, Array2<f32>)> = Vec::new();
+    for (k, preset) in ["single", "binary"].into_iter().enumerate() {
+        let mut sim = Simulator::new(Scene::preset(preset).unwrap(), 40 + k as u64).unwrap();
+        sim.set_refs(true);
+        frames.push((preset.to_string(), sim.step().image));
+    }
+    for (i, &(nx, ny)) in [(256, 256), (250, 243), (37, 53), (16, 5)]
+        .iter()
+        .enumerate()
+    {
+        frames.push((
+            format!("{nx}×{ny}"),
+            random_frame(nx, ny, 5, 300 + i as u64),
+        ));
+    }
+    for (name, img) in &frames {
+        let m = img.iter().fold(0.0f32, |a, v| a.max(v.abs()));
+        let tol = sigmas
+            .iter()
+            .map(|&s| fast_tolerance(s, m))
+            .fold(0.0f32, f32::max);
+        let exact = scale_space(img, &sigmas);
+        let full = scale_space_fast(img, &sigmas);
+        for thr in [30.0f32, 300.0] {
+            let below = thr - 3.0 * tol;
+            let screened = scale_space_screened(img, &sigmas, below);
+            let (mut skipped, mut total) = (0usize, 0usize);
+            for s in 0..sigmas.len() {
+                for (j, (&v, &f)) in screened[s].iter().zip(&full[s]).enumerate() {
+                    total += 1;
+                    if v == f32::NEG_INFINITY {
+                        skipped += 1;
+                        let e = exact[s][j];
+                        assert!(
+                            e < below + 2.0 * tol,
+                            "{name} at {thr}: σ {} voxel {j} skipped with exact {e}",
+                            sigmas[s]
+                        );
+                    } else {
+                        assert_eq!(v.to_bits(), f.to_bits(), "{name} σ {} voxel {j}", sigmas[s]);
+                    }
+                }
+            }
+            let frac = skipped as f64 / total as f64;
+            println!(
+                "{name} at {thr} ADU: {:.1}% of the voxels skipped",
+                100.0 * frac
+            );
+            if name == "single" || name == "binary" {
+                let want = if thr == 30.0 { 0.5 } else { 0.8 };
+                assert!(frac > want, "{name} at {thr}: only {frac:.3} skipped");
+            }
+        }
+    }
 }
 
 #[test]

@@ -49,6 +49,10 @@ struct Taps {
     g2: Vec<f32>,
     /// −σ² (float32): `(A + B)·(−σ²)` is `−(A + B)·σ²` bit for bit.
     neg_s2: f32,
+    /// The tile bound's weights over the offsets −r..=r (index d is the
+    /// offset plus r), zero-padded to whole registers: max(−g₂, 0),
+    /// max(g₂, 0) and g₀, for max V₀, max −V₀ and max −V₂.
+    bound_w: [Vec<f32>; 3],
 }
 
 /// Sixteen floats on a 64-byte boundary.
@@ -58,7 +62,7 @@ struct Block([f32; 16]);
 
 /// What every worker reads.
 struct Shared<'a> {
-    /// The image, rows padded to a multiple of 16 floats.
+    /// The image, rows padded to an odd number of blocks of 16 floats.
     img: &'a [Block],
     nx: usize,
     ny: usize,
@@ -66,8 +70,10 @@ struct Shared<'a> {
     rmax: usize,
     /// `reflect(i − rmax, ny)·` (padded row length) for i in 0..ny + 2·rmax.
     row_off: Vec<usize>,
-    /// `reflect(c − rmax, nx)` for c in 0..nx + 2·rmax.
+    /// `reflect(c − rmax, nx)` for c in 0..nx + 2·rmax + 64.
     col_src: Vec<usize>,
+    /// Tiles whose bound is below this are not computed (−∞ when none).
+    skip_below: f32,
 }
 
 /// Offset of column 0 in a stored cube row; columns −1 and nx hold the
@@ -80,7 +86,11 @@ const OFF: usize = 16;
 #[derive(Default)]
 struct Scratch {
     img: Vec<Block>,
-    parts: Vec<Vec<f32>>,
+    /// Each worker's cube, in blocks so that its rows (whose lengths are
+    /// whole blocks) start on cache lines: a 64-byte store then touches
+    /// one line, not two.
+    /// (One lock each, for the helper thread that fills it.)
+    parts: Vec<std::sync::Mutex<Vec<Block>>>,
 }
 
 thread_local! {
@@ -158,6 +168,16 @@ pub(crate) struct Screen {
 /// workers, and run `f` on each
 /// worker's [`Part`] in that worker. Results in row order. Call only when
 /// [`supported`]; `img` must be finite and non-empty.
+///
+/// Tiles of 16 × 16 voxels of one plane whose response is bounded below
+/// `skip_below` from their vertical passes alone are not computed: they
+/// hold −∞. The bound (see `tile_bounds`) is on the single-precision
+/// horizontal passes in exact arithmetic, so a caller that wants the exact
+/// cube below some level passes that level less three times the
+/// single-precision tolerance (one for the passes, one for the bound's own
+/// rounding, one for the margin it asks). `f32::NEG_INFINITY` computes
+/// every tile.
+#[allow(clippy::too_many_arguments)]
 pub(crate) fn with_parts<R: Send>(
     img: &[f32],
     nx: usize,
@@ -165,47 +185,79 @@ pub(crate) fn with_parts<R: Send>(
     sigmas: &[f32],
     kernels: &[Kernels],
     threads: usize,
+    skip_below: f32,
     f: impl Fn(&Part) -> R + Sync,
 ) -> Vec<R> {
+    let job = Job {
+        img,
+        nx,
+        ny,
+        sigmas,
+        kernels,
+        threads,
+        skip_below,
+    };
     SCRATCH.with(|cell| match cell.try_borrow_mut() {
-        Ok(mut scratch) => build(img, nx, ny, sigmas, kernels, threads, &f, &mut scratch),
+        Ok(mut scratch) => build(&job, &f, &mut scratch),
         // Re-entered on this thread (f calling back): fresh buffers.
-        Err(_) => build(
-            img,
-            nx,
-            ny,
-            sigmas,
-            kernels,
-            threads,
-            &f,
-            &mut Scratch::default(),
-        ),
+        Err(_) => build(&job, &f, &mut Scratch::default()),
     })
 }
 
-#[allow(clippy::too_many_arguments)]
-fn build<R: Send>(
-    img: &[f32],
+/// The arguments of [`with_parts`].
+struct Job<'a> {
+    img: &'a [f32],
     nx: usize,
     ny: usize,
-    sigmas: &[f32],
-    kernels: &[Kernels],
+    sigmas: &'a [f32],
+    kernels: &'a [Kernels],
     threads: usize,
-    f: &(impl Fn(&Part) -> R + Sync),
-    scratch: &mut Scratch,
-) -> Vec<R> {
+    skip_below: f32,
+}
+
+fn build<R: Send>(job: &Job, f: &(impl Fn(&Part) -> R + Sync), scratch: &mut Scratch) -> Vec<R> {
+    let Job {
+        img,
+        nx,
+        ny,
+        sigmas,
+        kernels,
+        threads,
+        skip_below,
+    } = *job;
     let taps: Vec<Taps> = sigmas
         .iter()
         .zip(kernels)
-        .map(|(&s, k)| Taps {
-            r: k.r,
-            g0: k.g0.iter().map(|&w| w as f32).collect(),
-            g2: k.g2.iter().map(|&w| w as f32).collect(),
-            neg_s2: -(s * s),
+        .map(|(&s, k)| {
+            let g0: Vec<f32> = k.g0.iter().map(|&w| w as f32).collect();
+            let g2: Vec<f32> = k.g2.iter().map(|&w| w as f32).collect();
+            let n = (2 * k.r + 1).div_ceil(16) * 16;
+            let at = |w: &[f32], d: usize| w[d.abs_diff(k.r)];
+            let weights = |pick: &dyn Fn(usize) -> f32| {
+                (0..n)
+                    .map(|d| if d <= 2 * k.r { pick(d) } else { 0.0 })
+                    .collect()
+            };
+            let bound_w = [
+                weights(&|d| (-at(&g2, d)).max(0.0)),
+                weights(&|d| at(&g2, d).max(0.0)),
+                weights(&|d| at(&g0, d)),
+            ];
+            Taps {
+                r: k.r,
+                g0,
+                g2,
+                neg_s2: -(s * s),
+                bound_w,
+            }
         })
         .collect();
     let rmax = taps.iter().map(|t| t.r).max().unwrap_or(0);
-    let bpr = nx.div_ceil(16);
+    // Rows of an odd number of cache lines: with a power-of-two row length
+    // (1 KiB at 256 columns) the 2r + 16 rows a strip reads would share a
+    // quarter of the L1 sets and evict each other.
+    let blocks = nx.div_ceil(16);
+    let bpr = blocks | 1;
     let stride = 16 * bpr;
     let Scratch { img: padded, parts } = scratch;
     padded.resize(bpr * ny, Block([0.0; 16]));
@@ -215,10 +267,11 @@ fn build<R: Send>(
             b.0.copy_from_slice(c);
         }
         if !tail.is_empty() {
-            let b = &mut prow[bpr - 1].0;
+            let b = &mut prow[blocks - 1].0;
             b[..tail.len()].copy_from_slice(tail);
             b[tail.len()..].fill(0.0);
         }
+        prow[blocks..].fill(Block([0.0; 16]));
     }
     let sh = Shared {
         img: padded,
@@ -228,37 +281,30 @@ fn build<R: Send>(
         row_off: (0..ny + 2 * rmax)
             .map(|i| reflect(i as isize - rmax as isize, ny) * stride)
             .collect(),
-        col_src: (0..nx + 2 * rmax)
+        col_src: (0..nx + 2 * rmax + 64)
             .map(|c| reflect(c as isize - rmax as isize, nx))
             .collect(),
         taps,
+        skip_below,
     };
     let threads = threads.clamp(1, ny);
     let ranges: Vec<(usize, usize)> = (0..threads)
         .map(|t| (ny * t / threads, ny * (t + 1) / threads))
         .collect();
     if parts.len() < threads {
-        parts.resize_with(threads, Vec::new);
+        parts.resize_with(threads, Default::default);
     }
-    let (first, others) = parts[..threads].split_at_mut(1);
-    let mut results: Vec<Option<R>> = std::thread::scope(|sc| {
-        let handles: Vec<_> = others
-            .iter_mut()
-            .enumerate()
-            .map(|(i, buf)| {
-                let (sh, range) = (&sh, ranges[i + 1]);
-                sc.spawn(move || work(sh, range, buf, f))
-            })
-            .collect();
-        let mut res = vec![Some(work(&sh, ranges[0], &mut first[0], f))];
-        // A worker only runs the loops below; if one panicked, its rows
-        // are redone on this thread (the same panic would surface here).
-        res.extend(handles.into_iter().map(|h| h.join().ok()));
-        res
-    });
+    let parts = &parts[..threads];
+    let run = |t: usize| match parts[t].lock() {
+        Ok(mut buf) => work(&sh, ranges[t], &mut buf, f),
+        Err(_) => work(&sh, ranges[t], &mut Vec::new(), f),
+    };
+    let mut results = crate::core::forkjoin::run(threads, run);
+    // A helper only runs the loops of `work`; if one panicked, its rows
+    // are redone on this thread (the same panic would surface here).
     for (t, r) in results.iter_mut().enumerate() {
         if r.is_none() {
-            *r = Some(work(&sh, ranges[t], &mut parts[t], f));
+            *r = Some(run(t));
         }
     }
     results.into_iter().flatten().collect()
@@ -269,7 +315,7 @@ fn build<R: Send>(
 fn work<R>(
     sh: &Shared,
     (lo, hi): (usize, usize),
-    buf: &mut Vec<f32>,
+    buf: &mut Vec<Block>,
     f: &impl Fn(&Part) -> R,
 ) -> R {
     let (nx, ny, ns) = (sh.nx, sh.ny, sh.taps.len());
@@ -277,9 +323,12 @@ fn work<R>(
     let ehi = (hi + 1).min(ny);
     let stride = nx.div_ceil(16) * 16 + 2 * OFF;
     let need = ns * (ehi - elo) * stride;
-    if buf.len() < need {
-        buf.resize(need, 0.0);
+    if buf.len() * 16 < need {
+        buf.resize(need.div_ceil(16), Block([0.0; 16]));
     }
+    // SAFETY: a Block is 16 f32 with no padding.
+    let buf: &mut [f32] =
+        unsafe { std::slice::from_raw_parts_mut(buf.as_mut_ptr() as *mut f32, buf.len() * 16) };
     #[cfg(target_arch = "x86_64")]
     // SAFETY: only reached when `supported()` (AVX-512F and FMA); `buf`
     // holds every stored row.
@@ -381,6 +430,17 @@ mod x86 {
         let mut t2 = vec![zero; len];
         let mut tile0 = [[zero; 4]; BAND];
         let mut tile2 = [[zero; 4]; BAND];
+        // Per column of a band: max V₀, max −V₀, max −V₂ over its rows.
+        let skip = sh.skip_below > f32::NEG_INFINITY;
+        let mut colstat = [
+            vec![zero; nxs / 16],
+            vec![zero; nxs / 16],
+            vec![zero; nxs / 16],
+        ];
+        let wlen = nx.div_ceil(16) * 16 + 2 * rmax + 32;
+        let mut win = [vec![0.0f32; wlen], vec![0.0f32; wlen], vec![0.0f32; wlen]];
+        let mut bounds = vec![0.0f32; nx.div_ceil(16)];
+        let neg_inf = _mm512_set1_ps(f32::NEG_INFINITY);
         let img = sh.img.as_ptr() as *const f32;
         let stride_img = nx.div_ceil(16) * 16;
         for (si, t) in sh.taps.iter().enumerate() {
@@ -411,6 +471,21 @@ mod x86 {
                             *a2 = [zero; 4];
                         }
                     }
+                    if skip {
+                        for q in 0..4 {
+                            let (mut hi0, mut lo0, mut lo2) =
+                                (tile0[0][q], tile0[0][q], tile2[0][q]);
+                            for i in 1..rows {
+                                hi0 = _mm512_max_ps(hi0, tile0[i][q]);
+                                lo0 = _mm512_min_ps(lo0, tile0[i][q]);
+                                lo2 = _mm512_min_ps(lo2, tile2[i][q]);
+                            }
+                            let b = x0 / 16 + q;
+                            colstat[0][b] = hi0;
+                            colstat[1][b] = _mm512_sub_ps(zero, lo0);
+                            colstat[2][b] = _mm512_sub_ps(zero, lo2);
+                        }
+                    }
                     for q in 0..4 {
                         let mut r0 = [zero; 16];
                         let mut r2 = [zero; 16];
@@ -438,7 +513,20 @@ mod x86 {
                     t0[rr] = t0[rmax + sh.col_src[rr]];
                     t2[rr] = t2[rmax + sh.col_src[rr]];
                 }
+                if skip {
+                    tile_bounds(sh, t, &colstat, &mut win, &mut bounds);
+                }
                 for x0 in (0..nx).step_by(16) {
+                    if skip && bounds[x0 / 16] < sh.skip_below {
+                        let m = mask(nx - x0);
+                        for i in 0..rows {
+                            let at = (y0 + i - elo) * stride + OFF + x0;
+                            let dst = &mut plane[at..at + 16];
+                            // SAFETY: `dst` holds 16 floats.
+                            unsafe { _mm512_mask_storeu_ps(dst.as_mut_ptr(), m, neg_inf) };
+                        }
+                        continue;
+                    }
                     let mut o = [zero; 16];
                     for c in (0..16).step_by(4) {
                         let a = rmax + x0 + c - t.r;
@@ -464,6 +552,65 @@ mod x86 {
             }
         }
         let _ = ny;
+    }
+
+    /// Upper bounds of the response on each 16-column tile of a band, from
+    /// its vertical passes `V₀`, `V₂` alone: with `A = g₀ ∗ V₂` and
+    /// `B = g₂ ∗ V₀` along the row, `−A ≤ Σ g₀(j)·max(−V₂)` and
+    /// `−B ≤ Σ max(−g₂(j), 0)·max V₀ + Σ max(g₂(j), 0)·max(−V₀)`, each
+    /// maximum taken over the tile's rows and the 16 columns at offset j.
+    /// So the response σ²(−A − B) of every voxel of the tile is at most
+    /// σ² times that sum (in exact arithmetic on the single-precision
+    /// passes; its own rounding is far below the passes' tolerance).
+    /// `colstat` holds, per column, max V₀, max −V₀ and max −V₂ over the
+    /// band's rows.
+    #[target_feature(enable = "avx512f,fma")]
+    #[inline(never)]
+    fn tile_bounds(
+        sh: &Shared,
+        t: &Taps,
+        colstat: &[Vec<__m512>; 3],
+        win: &mut [Vec<f32>; 3],
+        bounds: &mut [f32],
+    ) {
+        let (r, rmax) = (t.r, sh.rmax);
+        let n = t.bound_w[0].len();
+        for (w, st) in win.iter_mut().zip(colstat) {
+            // SAFETY: a __m512 is 16 f32 in memory.
+            let cols: &[f32] =
+                unsafe { std::slice::from_raw_parts(st.as_ptr() as *const f32, st.len() * 16) };
+            // Entry e is column e − r (reflected); then, by doubling, the
+            // maximum of entries e..e + 16 (valid for e ≤ len − 16, which
+            // covers every entry read below).
+            let len = (bounds.len() - 1) * 16 + n + 16;
+            for (e, v) in w[..len].iter_mut().enumerate() {
+                *v = cols[sh.col_src[e + rmax - r]];
+            }
+            for step in [1, 2, 4, 8] {
+                for e in 0..len - step {
+                    w[e] = w[e].max(w[e + step]);
+                }
+            }
+        }
+        let s2 = -t.neg_s2;
+        for (k, b) in bounds.iter_mut().enumerate() {
+            let mut acc = _mm512_setzero_ps();
+            for (wt, w) in t.bound_w.iter().zip(win.iter()) {
+                for c in (0..n).step_by(16) {
+                    // SAFETY: 16k + n + 16 ≤ the window's length; the
+                    // weights hold n floats.
+                    unsafe {
+                        let a = _mm512_loadu_ps(w.as_ptr().add(16 * k + c));
+                        let g = _mm512_loadu_ps(wt.as_ptr().add(c));
+                        acc = _mm512_fmadd_ps(a, g, acc);
+                    }
+                }
+            }
+            *b = _mm512_reduce_add_ps(acc) * s2;
+        }
+        if std::env::var("DBG").is_ok() {
+            eprintln!("r {r} bounds {:?} w0 {:?}", &bounds[..], &win[0][..40]);
+        }
     }
 
     /// [`Part::screen`], sixteen columns at a time.

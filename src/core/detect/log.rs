@@ -753,6 +753,15 @@ pub fn scale_space(image: &Image, sigmas: &[f32]) -> Vec<Vec<f32>> {
 /// The scale space with single-precision accumulation (within
 /// [`fast_tolerance`] of [`scale_space`]).
 pub fn scale_space_fast(image: &Image, sigmas: &[f32]) -> Vec<Vec<f32>> {
+    scale_space_screened(image, sigmas, f32::NEG_INFINITY)
+}
+
+/// [`scale_space_fast`], except that 16 × 16 tiles of a plane whose
+/// single-precision response is bounded below `below` (from the vertical
+/// passes alone) are not computed and hold −∞. This is what [`blob_log`]
+/// runs, with `below` three tolerances under the threshold; on CPUs
+/// without AVX-512 every tile is computed.
+pub fn scale_space_screened(image: &Image, sigmas: &[f32], below: f32) -> Vec<Vec<f32>> {
     let (ny, nx) = image.dim();
     if !super::fastspace::supported() || nx == 0 || ny == 0 {
         return scale_space_with::<f32>(image, sigmas);
@@ -773,6 +782,7 @@ pub fn scale_space_fast(image: &Image, sigmas: &[f32]) -> Vec<Vec<f32>> {
         sigmas,
         &kernels,
         workers(nx, ny, sigmas),
+        below,
         |p| {
             (0..p.ns)
                 .map(|s| {
@@ -943,6 +953,9 @@ pub fn blob_log(image: &Image, params: &LogParams) -> Result<Vec<LogPeak>, Detec
             &sigmas,
             &kernels,
             workers(nx, ny, &sigmas),
+            // A tile proven below thr − tol in exact arithmetic holds no
+            // peak and no candidate (see `with_parts`).
+            ctx.thr - 3.0 * tol,
             |p| {
                 let sc = p.screen(floor, 2.0 * tol);
                 let peaks: Vec<_> = sc
