@@ -74,6 +74,8 @@ struct Shared<'a> {
     col_src: Vec<usize>,
     /// Tiles whose bound is below this are not computed (−∞ when none).
     skip_below: f32,
+    /// The level of the groups marked in a part's `hits`.
+    floor: f32,
 }
 
 /// Offset of column 0 in a stored cube row; columns −1 and nx hold the
@@ -112,6 +114,14 @@ pub(crate) struct Part<'a> {
     elo: usize,
     ehi: usize,
     stride: usize,
+    /// Per plane and stored row, a bit per 16-column group holding a value
+    /// above the job's floor (`words` words a row).
+    hits: &'a [u64],
+    words: usize,
+    /// Extremes over the own rows of every plane.
+    min: f32,
+    max: f32,
+    floor: f32,
 }
 
 impl Part<'_> {
@@ -134,11 +144,11 @@ impl Part<'_> {
         self.cube[self.row_start(s, y) + x]
     }
 
-    /// Voxels of the own rows above `floor` with no neighbour of their
-    /// 3×3×3 neighbourhood ('nearest' edges) above `v + slack`: (row, col,
-    /// scale, single-precision value), in (scale, row, col) order; and the
-    /// minimum and maximum over the own rows of every plane.
-    pub fn screen(&self, floor: f32, slack: f32) -> Screen {
+    /// Voxels of the own rows above the job's floor with no neighbour of
+    /// their 3×3×3 neighbourhood ('nearest' edges) above `v + slack`:
+    /// (row, col, scale, single-precision value), in (scale, row, col)
+    /// order; and the minimum and maximum over the own rows of every plane.
+    pub fn screen(&self, slack: f32) -> Screen {
         let mut out = Screen {
             candidates: Vec::new(),
             min: f32::INFINITY,
@@ -147,10 +157,10 @@ impl Part<'_> {
         #[cfg(target_arch = "x86_64")]
         // SAFETY: a `Part` only exists when `supported()`.
         unsafe {
-            x86::screen(self, floor, slack, &mut out)
+            x86::screen(self, slack, &mut out)
         };
         #[cfg(not(target_arch = "x86_64"))]
-        let _ = (floor, slack);
+        let _ = slack;
         out
     }
 }
@@ -177,42 +187,29 @@ pub(crate) struct Screen {
 /// single-precision tolerance (one for the passes, one for the bound's own
 /// rounding, one for the margin it asks). `f32::NEG_INFINITY` computes
 /// every tile.
-#[allow(clippy::too_many_arguments)]
-pub(crate) fn with_parts<R: Send>(
-    img: &[f32],
-    nx: usize,
-    ny: usize,
-    sigmas: &[f32],
-    kernels: &[Kernels],
-    threads: usize,
-    skip_below: f32,
-    f: impl Fn(&Part) -> R + Sync,
-) -> Vec<R> {
-    let job = Job {
-        img,
-        nx,
-        ny,
-        sigmas,
-        kernels,
-        threads,
-        skip_below,
-    };
+pub(crate) fn with_parts<R: Send>(job: &Job, f: impl Fn(&Part) -> R + Sync) -> Vec<R> {
     SCRATCH.with(|cell| match cell.try_borrow_mut() {
-        Ok(mut scratch) => build(&job, &f, &mut scratch),
+        Ok(mut scratch) => build(job, &f, &mut scratch),
         // Re-entered on this thread (f calling back): fresh buffers.
-        Err(_) => build(&job, &f, &mut Scratch::default()),
+        Err(_) => build(job, &f, &mut Scratch::default()),
     })
 }
 
-/// The arguments of [`with_parts`].
-struct Job<'a> {
-    img: &'a [f32],
-    nx: usize,
-    ny: usize,
-    sigmas: &'a [f32],
-    kernels: &'a [Kernels],
-    threads: usize,
-    skip_below: f32,
+/// What [`with_parts`] computes: the image (row-major, `nx` columns), the
+/// σ and their kernels, the number of workers, and two levels.
+pub(crate) struct Job<'a> {
+    pub img: &'a [f32],
+    pub nx: usize,
+    pub ny: usize,
+    pub sigmas: &'a [f32],
+    pub kernels: &'a [Kernels],
+    pub threads: usize,
+    /// Tiles bounded below this are left out (−∞; `f32::NEG_INFINITY`:
+    /// none).
+    pub skip_below: f32,
+    /// [`Part::screen`] looks at the 16-column groups of a row holding a
+    /// value above this (`f32::INFINITY` when the screen is not used).
+    pub floor: f32,
 }
 
 fn build<R: Send>(job: &Job, f: &(impl Fn(&Part) -> R + Sync), scratch: &mut Scratch) -> Vec<R> {
@@ -224,6 +221,7 @@ fn build<R: Send>(job: &Job, f: &(impl Fn(&Part) -> R + Sync), scratch: &mut Scr
         kernels,
         threads,
         skip_below,
+        floor,
     } = *job;
     let taps: Vec<Taps> = sigmas
         .iter()
@@ -286,6 +284,7 @@ fn build<R: Send>(job: &Job, f: &(impl Fn(&Part) -> R + Sync), scratch: &mut Scr
             .collect(),
         taps,
         skip_below,
+        floor,
     };
     let threads = threads.clamp(1, ny);
     let ranges: Vec<(usize, usize)> = (0..threads)
@@ -329,12 +328,14 @@ fn work<R>(
     // SAFETY: a Block is 16 f32 with no padding.
     let buf: &mut [f32] =
         unsafe { std::slice::from_raw_parts_mut(buf.as_mut_ptr() as *mut f32, buf.len() * 16) };
+    let words = nx.div_ceil(16).div_ceil(64);
+    let mut hits = vec![0u64; ns * (ehi - elo) * words];
     #[cfg(target_arch = "x86_64")]
     // SAFETY: only reached when `supported()` (AVX-512F and FMA); `buf`
-    // holds every stored row.
-    unsafe {
-        x86::compute(sh, elo, ehi, stride, buf)
-    };
+    // holds every stored row, `hits` every row's words.
+    let extremes = unsafe { x86::compute(sh, (lo, hi), (elo, ehi), stride, buf, &mut hits) };
+    #[cfg(not(target_arch = "x86_64"))]
+    let extremes = (f32::INFINITY, f32::NEG_INFINITY);
     f(&Part {
         cube: buf,
         nx,
@@ -345,6 +346,11 @@ fn work<R>(
         elo,
         ehi,
         stride,
+        hits: &hits,
+        words,
+        min: extremes.0,
+        max: extremes.1,
+        floor: sh.floor,
     })
 }
 
@@ -409,16 +415,22 @@ mod x86 {
 
     /// Rows `elo..ehi` of every plane into `buf` (plane s, row y at
     /// `((s·(ehi − elo) + y − elo)·stride + OFF`), with the 'nearest'
-    /// border columns −1 and nx.
+    /// border columns −1 and nx; in `hits` the 16-column groups above the
+    /// floor. Returns the extremes over the own rows `lo..hi`.
     #[target_feature(enable = "avx512f,fma")]
     pub(super) unsafe fn compute(
         sh: &Shared,
-        elo: usize,
-        ehi: usize,
+        (lo, hi): (usize, usize),
+        (elo, ehi): (usize, usize),
         stride: usize,
         buf: &mut [f32],
-    ) {
+        hits: &mut [u64],
+    ) -> (f32, f32) {
         let (nx, ny, rmax) = (sh.nx, sh.ny, sh.rmax);
+        let words = nx.div_ceil(16).div_ceil(64);
+        let vfloor = _mm512_set1_ps(sh.floor);
+        let mut vmin = _mm512_set1_ps(f32::INFINITY);
+        let mut vmax = _mm512_set1_ps(f32::NEG_INFINITY);
         let rows_all = ehi - elo;
         let nxs = nx.div_ceil(STRIP) * STRIP;
         // Transposed band rows: entry rmax + x holds column x of the band's
@@ -525,6 +537,9 @@ mod x86 {
                             // SAFETY: `dst` holds 16 floats.
                             unsafe { _mm512_mask_storeu_ps(dst.as_mut_ptr(), m, neg_inf) };
                         }
+                        if y0 < hi && y0 + rows > lo {
+                            vmin = neg_inf;
+                        }
                         continue;
                     }
                     let mut o = [zero; 16];
@@ -537,11 +552,20 @@ mod x86 {
                     }
                     transpose(&mut o);
                     let m = mask(nx - x0);
+                    let (word, bit) = (x0 / 16 / 64, 1u64 << (x0 / 16 % 64));
                     for (i, v) in o.iter().enumerate().take(rows) {
-                        let at = (y0 + i - elo) * stride + OFF + x0;
+                        let y = y0 + i;
+                        let at = (y - elo) * stride + OFF + x0;
                         let dst = &mut plane[at..at + 16];
                         // SAFETY: `dst` holds 16 floats.
                         unsafe { _mm512_mask_storeu_ps(dst.as_mut_ptr(), m, *v) };
+                        if _mm512_mask_cmp_ps_mask::<_CMP_GT_OQ>(m, *v, vfloor) != 0 {
+                            hits[(si * rows_all + y - elo) * words + word] |= bit;
+                        }
+                        if (lo..hi).contains(&y) {
+                            vmin = _mm512_mask_min_ps(vmin, m, vmin, *v);
+                            vmax = _mm512_mask_max_ps(vmax, m, vmax, *v);
+                        }
                     }
                 }
                 for i in 0..rows {
@@ -552,6 +576,7 @@ mod x86 {
             }
         }
         let _ = ny;
+        (_mm512_reduce_min_ps(vmin), _mm512_reduce_max_ps(vmax))
     }
 
     /// Upper bounds of the response on each 16-column tile of a band, from
@@ -613,67 +638,59 @@ mod x86 {
         }
     }
 
-    /// [`Part::screen`], sixteen columns at a time.
+    /// [`Part::screen`], sixteen columns at a time, over the groups the
+    /// part's `hits` mark.
     #[target_feature(enable = "avx512f")]
-    pub(super) unsafe fn screen(p: &Part, floor: f32, slack: f32, out: &mut super::Screen) {
+    pub(super) unsafe fn screen(p: &Part, slack: f32, out: &mut super::Screen) {
         let (nx, ns) = (p.nx, p.ns);
-        let vfloor = _mm512_set1_ps(floor);
+        let vfloor = _mm512_set1_ps(p.floor);
         let vslack = _mm512_set1_ps(slack);
-        let mut vmin = _mm512_set1_ps(f32::INFINITY);
-        let mut vmax = _mm512_set1_ps(f32::NEG_INFINITY);
+        let rows_all = p.ehi - p.elo;
         for s in 0..ns {
             let (s_lo, s_hi) = (s.saturating_sub(1), (s + 1).min(ns - 1));
             for y in p.lo..p.hi {
                 let (y_lo, y_hi) = (y.saturating_sub(1), (y + 1).min(p.ny - 1));
                 let c = p.row_start(s, y);
                 let row = &p.cube[c..c + nx];
-                // Extremes, and whether anything is above the floor: a
-                // tight pass over the row.
-                let mut any = 0u32;
-                for x0 in (0..nx).step_by(16) {
-                    let valid = mask(nx - x0);
-                    // SAFETY: a stored row holds OFF + 16·⌈nx/16⌉ + OFF
-                    // floats from its start.
-                    let v = unsafe { _mm512_loadu_ps(p.cube.as_ptr().add(c + x0)) };
-                    vmin = _mm512_mask_min_ps(vmin, valid, vmin, v);
-                    vmax = _mm512_mask_max_ps(vmax, valid, vmax, v);
-                    any |= _mm512_mask_cmp_ps_mask::<_CMP_GT_OQ>(valid, v, vfloor) as u32;
-                }
-                if any == 0 {
-                    continue;
-                }
-                for x0 in (0..nx).step_by(16) {
-                    let valid = mask(nx - x0);
-                    // SAFETY: as above; the neighbour loads (columns
-                    // x0 − 1 .. x0 + 17) stay inside the stored rows.
-                    unsafe {
-                        let v = _mm512_loadu_ps(p.cube.as_ptr().add(c + x0));
-                        let above = _mm512_mask_cmp_ps_mask::<_CMP_GT_OQ>(valid, v, vfloor);
-                        if above == 0 {
-                            continue;
-                        }
-                        let mut m = v;
-                        for ss in s_lo..=s_hi {
-                            for yy in y_lo..=y_hi {
-                                let q = p.cube.as_ptr().add(p.row_start(ss, yy) + x0);
-                                m = _mm512_max_ps(m, _mm512_loadu_ps(q.sub(1)));
-                                m = _mm512_max_ps(m, _mm512_loadu_ps(q));
-                                m = _mm512_max_ps(m, _mm512_loadu_ps(q.add(1)));
+                let words = &p.hits[(s * rows_all + y - p.elo) * p.words..][..p.words];
+                for (w, &word) in words.iter().enumerate() {
+                    let mut bits = word;
+                    while bits != 0 {
+                        let x0 = 16 * (64 * w + bits.trailing_zeros() as usize);
+                        bits &= bits - 1;
+                        let valid = mask(nx - x0);
+                        // SAFETY: a stored row holds OFF + 16·⌈nx/16⌉ + OFF
+                        // floats from its start, so the neighbour loads
+                        // (columns x0 − 1 .. x0 + 17) stay inside it.
+                        unsafe {
+                            let v = _mm512_loadu_ps(p.cube.as_ptr().add(c + x0));
+                            let above = _mm512_mask_cmp_ps_mask::<_CMP_GT_OQ>(valid, v, vfloor);
+                            if above == 0 {
+                                continue;
                             }
-                        }
-                        let lim = _mm512_add_ps(v, vslack);
-                        let mut ok = _mm512_mask_cmp_ps_mask::<_CMP_LE_OQ>(above, m, lim);
-                        while ok != 0 {
-                            let l = ok.trailing_zeros() as usize;
-                            ok &= ok - 1;
-                            out.candidates.push((y, x0 + l, s, row[x0 + l]));
+                            let mut m = v;
+                            for ss in s_lo..=s_hi {
+                                for yy in y_lo..=y_hi {
+                                    let q = p.cube.as_ptr().add(p.row_start(ss, yy) + x0);
+                                    m = _mm512_max_ps(m, _mm512_loadu_ps(q.sub(1)));
+                                    m = _mm512_max_ps(m, _mm512_loadu_ps(q));
+                                    m = _mm512_max_ps(m, _mm512_loadu_ps(q.add(1)));
+                                }
+                            }
+                            let lim = _mm512_add_ps(v, vslack);
+                            let mut ok = _mm512_mask_cmp_ps_mask::<_CMP_LE_OQ>(above, m, lim);
+                            while ok != 0 {
+                                let l = ok.trailing_zeros() as usize;
+                                ok &= ok - 1;
+                                out.candidates.push((y, x0 + l, s, row[x0 + l]));
+                            }
                         }
                     }
                 }
             }
         }
-        out.min = _mm512_reduce_min_ps(vmin);
-        out.max = _mm512_reduce_max_ps(vmax);
+        out.min = p.min;
+        out.max = p.max;
     }
 
     /// Order-0 and order-2 vertical passes of row `y`, columns x0..x0 + 64

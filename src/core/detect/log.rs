@@ -775,24 +775,25 @@ pub fn scale_space_screened(image: &Image, sigmas: &[f32], below: f32) -> Vec<Ve
         }
     };
     let kernels: Vec<Kernels> = sigmas.iter().map(|&s| Kernels::new(s)).collect();
-    let parts = super::fastspace::with_parts(
+    let job = super::fastspace::Job {
         img,
         nx,
         ny,
         sigmas,
-        &kernels,
-        workers(nx, ny, sigmas),
-        below,
-        |p| {
-            (0..p.ns)
-                .map(|s| {
-                    (p.lo..p.hi)
-                        .flat_map(|y| p.row(s, y).iter().copied())
-                        .collect::<Vec<f32>>()
-                })
-                .collect::<Vec<_>>()
-        },
-    );
+        kernels: &kernels,
+        threads: workers(nx, ny, sigmas),
+        skip_below: below,
+        floor: f32::INFINITY,
+    };
+    let parts = super::fastspace::with_parts(&job, |p| {
+        (0..p.ns)
+            .map(|s| {
+                (p.lo..p.hi)
+                    .flat_map(|y| p.row(s, y).iter().copied())
+                    .collect::<Vec<f32>>()
+            })
+            .collect::<Vec<_>>()
+    });
     (0..sigmas.len())
         .map(|s| parts.iter().flat_map(|p| p[s].iter().copied()).collect())
         .collect()
@@ -946,27 +947,28 @@ pub fn blob_log(image: &Image, params: &LogParams) -> Result<Vec<LogPeak>, Detec
     // The peaks, and whether the cube is within 2·tol of constant.
     let (peaks, near_constant) = if super::fastspace::supported() {
         // Each worker screens and settles its own rows.
-        let parts = super::fastspace::with_parts(
+        let job = super::fastspace::Job {
             img,
             nx,
             ny,
-            &sigmas,
-            &kernels,
-            workers(nx, ny, &sigmas),
+            sigmas: &sigmas,
+            kernels: &kernels,
+            threads: workers(nx, ny, &sigmas),
             // A tile proven below thr − tol in exact arithmetic holds no
             // peak and no candidate (see `with_parts`).
-            ctx.thr - 3.0 * tol,
-            |p| {
-                let sc = p.screen(floor, 2.0 * tol);
-                let peaks: Vec<_> = sc
-                    .candidates
-                    .into_iter()
-                    .filter_map(|c| ctx.settle(c, |s, y, x| p.at(s, y, x)))
-                    .collect();
-                let first = (p.lo == 0).then(|| p.at(0, 0, 0));
-                (peaks, (sc.min, sc.max), first)
-            },
-        );
+            skip_below: ctx.thr - 3.0 * tol,
+            floor,
+        };
+        let parts = super::fastspace::with_parts(&job, |p| {
+            let sc = p.screen(2.0 * tol);
+            let peaks: Vec<_> = sc
+                .candidates
+                .into_iter()
+                .filter_map(|c| ctx.settle(c, |s, y, x| p.at(s, y, x)))
+                .collect();
+            let first = (p.lo == 0).then(|| p.at(0, 0, 0));
+            (peaks, (sc.min, sc.max), first)
+        });
         let first = parts.iter().find_map(|p| p.2).unwrap_or(0.0);
         let (lo, hi) = parts
             .iter()
