@@ -19,6 +19,18 @@
 //! 'reflect' border becomes a copy of whole vectors, and the results are
 //! transposed back into the planes' rows.
 //!
+//! What makes it faster is not doing what cannot matter. Before a band's
+//! horizontal passes, each 16-column tile gets an upper bound of its
+//! response from the vertical passes alone (`tile_bounds`: the maxima of
+//! V₀, −V₀ and −V₂ over the tile's rows, weighted by the horizontal taps);
+//! a tile bounded below the caller's level is left at −∞. The level is
+//! the threshold less three tolerances, so a left-out voxel is provably not
+//! above the threshold in scipy's arithmetic, and neither a peak nor a
+//! neighbour that could stop one. While storing, each row marks its
+//! 16-column groups above the floor, so that the peak screen visits only
+//! those. The shares run on `core::forkjoin`'s helpers: a thread started
+//! per frame was woken too late to help.
+//!
 //! [`blob_log`]: super::log::blob_log
 //! [`log`]: super::log
 //! [`fast_tolerance`]: super::log::fast_tolerance

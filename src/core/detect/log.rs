@@ -38,8 +38,12 @@
 //! of every peak (it decides the order), are recomputed exactly in scipy's
 //! arithmetic. [`blob_log_exact`] does everything exactly; the tests check
 //! the two agree. On CPUs with AVX-512 the single-precision cube comes from
-//! the `fastspace` module: the rows are split over the cores, and
-//! each core screens and settles its own rows. Elsewhere, and for the exact
+//! the `fastspace` module: the rows are split over the cores (on the
+//! persistent helpers of `core::forkjoin`), each core screens and settles
+//! its own rows, and 16 × 16 tiles whose response is bounded below the
+//! threshold (by three tolerances) from their vertical passes alone are
+//! never finished: on sky-dominated frames that is two thirds of the cube
+//! at 30 ADU. Elsewhere, and for the exact
 //! cube, the scales are split over the cores (`std::thread::scope`); each
 //! pass runs row by row over column blocks whose accumulators stay in
 //! registers, compiled for the baseline and, on x86-64, for AVX2 and
