@@ -87,13 +87,27 @@ fn serve(h: &Helper) {
             .compare_exchange(POSTED, RUNNING, Ordering::AcqRel, Ordering::Acquire)
             .is_ok()
         {
+            // DONE however the job ends, so its caller never waits forever.
+            let _done = Done(&h.state);
             let job = h.job.lock().ok().and_then(|mut j| j.take());
-            if let Some(job) = job {
-                // A panic is the caller's to see (its result stays None).
-                let _ = catch_unwind(AssertUnwindSafe(job));
+            if let Some(job) = job
+                && let Err(payload) = catch_unwind(AssertUnwindSafe(job))
+            {
+                // The caller sees the panic as a missing result. The payload
+                // is not dropped here: a payload whose drop panics would
+                // take this thread down.
+                std::mem::forget(payload);
             }
-            h.state.store(DONE, Ordering::Release);
         }
+    }
+}
+
+/// Marks a helper's job finished when dropped.
+struct Done<'a>(&'a AtomicU32);
+
+impl Drop for Done<'_> {
+    fn drop(&mut self) {
+        self.0.store(DONE, Ordering::Release);
     }
 }
 
@@ -104,19 +118,26 @@ struct Claim<'h> {
 }
 
 impl Claim<'_> {
+    /// Take back helper `k`'s job if it has not begun; whether it was.
+    fn take_back(&self, k: usize) -> bool {
+        let h = self.used[k];
+        let taken = h
+            .state
+            .compare_exchange(POSTED, IDLE, Ordering::AcqRel, Ordering::Acquire)
+            .is_ok();
+        if taken && let Ok(mut j) = h.job.lock() {
+            j.take();
+        }
+        taken
+    }
+
     /// Wait for helper `k`'s job, or take it back. Returns whether it was
     /// taken back (not run).
     fn settle(&self, k: usize) -> bool {
-        let h = self.used[k];
-        if h.state
-            .compare_exchange(POSTED, IDLE, Ordering::AcqRel, Ordering::Acquire)
-            .is_ok()
-        {
-            if let Ok(mut j) = h.job.lock() {
-                j.take();
-            }
+        if self.take_back(k) {
             return true;
         }
+        let h = self.used[k];
         let mut spins = 0u32;
         while h.state.load(Ordering::Acquire) != DONE {
             spins = spins.saturating_add(1);
@@ -193,9 +214,15 @@ pub fn run<R: Send>(n: usize, f: impl Fn(usize) -> R + Sync) -> Vec<Option<R>> {
     for job in &jobs[claim.used.len()..] {
         job();
     }
+    // Take back (and run) every job not yet begun before waiting for any.
     for (k, job) in jobs.iter().enumerate().take(claim.used.len()) {
-        if claim.settle(k) {
+        if claim.take_back(k) {
             job();
+        }
+    }
+    for k in 0..claim.used.len() {
+        if claim.used[k].state.load(Ordering::Acquire) != IDLE {
+            claim.settle(k);
         }
     }
     drop(claim);
@@ -262,5 +289,42 @@ mod tests {
         }
         // The pool still works afterwards.
         assert_eq!(run(2, |i| i + 1), vec![Some(1), Some(2)]);
+    }
+
+    /// A panic whose payload panics again when dropped: the helper must
+    /// survive it and its caller must not wait forever.
+    #[test]
+    fn a_payload_that_panics_on_drop_neither_hangs_nor_kills_a_helper() {
+        struct Bomb;
+        impl Drop for Bomb {
+            fn drop(&mut self) {
+                panic!("payload dropped");
+            }
+        }
+        for _ in 0..20 {
+            // Job 0 waits (a bounded time) for job 1 to start on a helper.
+            let started = AtomicBool::new(false);
+            let r = catch_unwind(AssertUnwindSafe(|| {
+                run(2, |i| {
+                    if i == 1 {
+                        started.store(true, Ordering::Release);
+                        std::panic::panic_any(Bomb);
+                    }
+                    for _ in 0..5_000_000u32 {
+                        if started.load(Ordering::Acquire) {
+                            break;
+                        }
+                        std::hint::spin_loop();
+                    }
+                    i
+                })
+            }));
+            match r {
+                Ok(out) => assert_eq!(out, vec![Some(0), None]),
+                // Taken back and run here: the payload is ours to keep.
+                Err(payload) => std::mem::forget(payload),
+            }
+            assert_eq!(run(3, |i| 2 * i), vec![Some(0), Some(2), Some(4)]);
+        }
     }
 }
