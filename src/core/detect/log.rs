@@ -547,110 +547,6 @@ mod simd {
         }
     }
 
-    #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx2")]
-    fn vertical_avx2<T: Lane>(
-        img: &[f32],
-        nx: usize,
-        ny: usize,
-        y: usize,
-        k: &Weights<T>,
-        v0: &mut [f32],
-        v2: &mut [f32],
-    ) {
-        vertical_body::<T, false>(img, nx, ny, y, k, v0, v2)
-    }
-
-    #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx2")]
-    fn horizontal_avx2<T: Lane>(
-        pad_a: &[T],
-        pad_b: &[T],
-        k: &Weights<T>,
-        s2: f32,
-        out: &mut [f32],
-    ) {
-        horizontal_body::<T, false>(pad_a, pad_b, k, s2, out)
-    }
-
-    #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx512f")]
-    fn vertical_avx512<T: Lane>(
-        img: &[f32],
-        nx: usize,
-        ny: usize,
-        y: usize,
-        k: &Weights<T>,
-        v0: &mut [f32],
-        v2: &mut [f32],
-    ) {
-        vertical_body::<T, false>(img, nx, ny, y, k, v0, v2)
-    }
-
-    #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx512f")]
-    fn horizontal_avx512<T: Lane>(
-        pad_a: &[T],
-        pad_b: &[T],
-        k: &Weights<T>,
-        s2: f32,
-        out: &mut [f32],
-    ) {
-        horizontal_body::<T, false>(pad_a, pad_b, k, s2, out)
-    }
-
-    #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx512f,fma")]
-    fn vertical_avx512_fma<T: Lane>(
-        img: &[f32],
-        nx: usize,
-        ny: usize,
-        y: usize,
-        k: &Weights<T>,
-        v0: &mut [f32],
-        v2: &mut [f32],
-    ) {
-        vertical_body::<T, true>(img, nx, ny, y, k, v0, v2)
-    }
-
-    #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx512f,fma")]
-    fn horizontal_avx512_fma<T: Lane>(
-        pad_a: &[T],
-        pad_b: &[T],
-        k: &Weights<T>,
-        s2: f32,
-        out: &mut [f32],
-    ) {
-        horizontal_body::<T, true>(pad_a, pad_b, k, s2, out)
-    }
-
-    #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx2,fma")]
-    fn vertical_avx2_fma<T: Lane>(
-        img: &[f32],
-        nx: usize,
-        ny: usize,
-        y: usize,
-        k: &Weights<T>,
-        v0: &mut [f32],
-        v2: &mut [f32],
-    ) {
-        vertical_body::<T, true>(img, nx, ny, y, k, v0, v2)
-    }
-
-    #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx2,fma")]
-    fn horizontal_avx2_fma<T: Lane>(
-        pad_a: &[T],
-        pad_b: &[T],
-        k: &Weights<T>,
-        s2: f32,
-        out: &mut [f32],
-    ) {
-        horizontal_body::<T, true>(pad_a, pad_b, k, s2, out)
-    }
-
     #[inline(always)]
     fn any_above_body(row: &[f32], floor: f32) -> bool {
         // A branch-free u32 count vectorises; `any` would not.
@@ -689,6 +585,7 @@ mod simd {
 
     /// The best variant for accumulator type `T`: fused multiply-add only
     /// for the fast path.
+    #[cfg_attr(not(target_arch = "x86_64"), allow(dead_code))]
     fn isa<T: Lane>() -> Isa {
         #[cfg(target_arch = "x86_64")]
         {
@@ -703,50 +600,71 @@ mod simd {
         Isa::Base
     }
 
-    pub(super) fn vertical<T: Lane>(
-        img: &[f32],
-        nx: usize,
-        ny: usize,
-        y: usize,
-        k: &Weights<T>,
-        v0: &mut [f32],
-        v2: &mut [f32],
-    ) {
-        match isa::<T>() {
-            // SAFETY: the CPU supports the features (checked by `isa`); the
-            // functions are plain safe Rust compiled with them enabled.
-            #[cfg(target_arch = "x86_64")]
-            Isa::Avx512Fma => unsafe { vertical_avx512_fma(img, nx, ny, y, k, v0, v2) },
-            #[cfg(target_arch = "x86_64")]
-            Isa::Avx2Fma => unsafe { vertical_avx2_fma(img, nx, ny, y, k, v0, v2) },
-            #[cfg(target_arch = "x86_64")]
-            Isa::Avx512 => unsafe { vertical_avx512(img, nx, ny, y, k, v0, v2) },
-            #[cfg(target_arch = "x86_64")]
-            Isa::Avx2 => unsafe { vertical_avx2(img, nx, ny, y, k, v0, v2) },
-            Isa::Base => vertical_body::<T, false>(img, nx, ny, y, k, v0, v2),
-        }
+    /// `pub(super) fn NAME<T: Lane>(ARGS)`: BODY compiled for AVX-512 and
+    /// AVX2, each with and without fused multiply-add, and for the
+    /// baseline, run in the best variant the CPU has for `T` (see [`isa`]).
+    macro_rules! multiversioned {
+        ($(#[$doc:meta])* fn $name:ident = $body:ident($($arg:ident: $ty:ty),* $(,)?)) => {
+            $(#[$doc])*
+            pub(super) fn $name<T: Lane>($($arg: $ty),*) {
+                #[cfg(target_arch = "x86_64")]
+                {
+                    #[target_feature(enable = "avx512f,fma")]
+                    fn avx512_fma<T: Lane>($($arg: $ty),*) {
+                        $body::<T, true>($($arg),*)
+                    }
+                    #[target_feature(enable = "avx512f")]
+                    fn avx512<T: Lane>($($arg: $ty),*) {
+                        $body::<T, false>($($arg),*)
+                    }
+                    #[target_feature(enable = "avx2,fma")]
+                    fn avx2_fma<T: Lane>($($arg: $ty),*) {
+                        $body::<T, true>($($arg),*)
+                    }
+                    #[target_feature(enable = "avx2")]
+                    fn avx2<T: Lane>($($arg: $ty),*) {
+                        $body::<T, false>($($arg),*)
+                    }
+                    // SAFETY: the CPU supports the features (checked by
+                    // `isa`); the variants are plain safe Rust compiled with
+                    // them enabled.
+                    match isa::<T>() {
+                        Isa::Avx512Fma => return unsafe { avx512_fma::<T>($($arg),*) },
+                        Isa::Avx512 => return unsafe { avx512::<T>($($arg),*) },
+                        Isa::Avx2Fma => return unsafe { avx2_fma::<T>($($arg),*) },
+                        Isa::Avx2 => return unsafe { avx2::<T>($($arg),*) },
+                        Isa::Base => {}
+                    }
+                }
+                $body::<T, false>($($arg),*)
+            }
+        };
     }
 
-    pub(super) fn horizontal_row<T: Lane>(
-        pad_a: &[T],
-        pad_b: &[T],
-        k: &Weights<T>,
-        s2: f32,
-        out: &mut [f32],
-    ) {
-        match isa::<T>() {
-            // SAFETY: as in `vertical`.
-            #[cfg(target_arch = "x86_64")]
-            Isa::Avx512Fma => unsafe { horizontal_avx512_fma(pad_a, pad_b, k, s2, out) },
-            #[cfg(target_arch = "x86_64")]
-            Isa::Avx2Fma => unsafe { horizontal_avx2_fma(pad_a, pad_b, k, s2, out) },
-            #[cfg(target_arch = "x86_64")]
-            Isa::Avx512 => unsafe { horizontal_avx512(pad_a, pad_b, k, s2, out) },
-            #[cfg(target_arch = "x86_64")]
-            Isa::Avx2 => unsafe { horizontal_avx2(pad_a, pad_b, k, s2, out) },
-            Isa::Base => horizontal_body::<T, false>(pad_a, pad_b, k, s2, out),
-        }
-    }
+    multiversioned!(
+        /// Both vertical passes of row `y` (see `vertical_body`).
+        fn vertical = vertical_body(
+            img: &[f32],
+            nx: usize,
+            ny: usize,
+            y: usize,
+            k: &Weights<T>,
+            v0: &mut [f32],
+            v2: &mut [f32],
+        )
+    );
+
+    multiversioned!(
+        /// Both horizontal passes of one row and `−σ²(A + B)` (see
+        /// `horizontal_body`).
+        fn horizontal_row = horizontal_body(
+            pad_a: &[T],
+            pad_b: &[T],
+            k: &Weights<T>,
+            s2: f32,
+            out: &mut [f32],
+        )
+    );
 }
 
 /// The scale space, exactly as scipy computes it: one row-major plane per σ.
@@ -1290,7 +1208,9 @@ pub fn blob_log_exact(image: &Image, params: &LogParams) -> Result<Vec<LogPeak>,
             .fold(f32::NEG_INFINITY, |m, &v| m.max(v));
         thr = thr.max(rel as f32 * max);
     }
-    let peaks = local_maxima(&cube, nx, ny, thr);
+    // The voxels equal to their 3×3×3 neighbourhood maximum ('nearest'
+    // edges) and strictly above the threshold: no neighbour above v + 0.
+    let peaks = candidates(&cube, nx, ny, thr, 0.0);
     if peaks.is_empty() {
         return Ok(Vec::new());
     }
@@ -1301,54 +1221,6 @@ pub fn blob_log_exact(image: &Image, params: &LogParams) -> Result<Vec<LogPeak>,
         return Ok(Vec::new());
     }
     Ok(finish(peaks, &sigmas, nx, params.overlap as f32))
-}
-
-/// Voxels equal to their 3×3×3 neighbourhood maximum ('nearest' edges) and
-/// strictly above `thr`: (row, col, scale, response).
-fn local_maxima(
-    cube: &[Vec<f32>],
-    nx: usize,
-    ny: usize,
-    thr: f32,
-) -> Vec<(usize, usize, usize, f32)> {
-    let ns = cube.len();
-    let mut out = Vec::new();
-    for s in 0..ns {
-        let plane = &cube[s];
-        let s_lo = s.saturating_sub(1);
-        let s_hi = (s + 1).min(ns - 1);
-        for y in 0..ny {
-            let row = &plane[y * nx..(y + 1) * nx];
-            // Most rows hold nothing above the threshold: a branch-free scan
-            // (vectorised) skips them.
-            if !simd::any_above(row, thr) {
-                continue;
-            }
-            let y_lo = y.saturating_sub(1);
-            let y_hi = (y + 1).min(ny - 1);
-            for (x, &v) in row.iter().enumerate() {
-                if v <= thr {
-                    continue;
-                }
-                let x_lo = x.saturating_sub(1);
-                let x_hi = (x + 1).min(nx - 1);
-                let mut is_max = true;
-                'n: for p in &cube[s_lo..=s_hi] {
-                    for yy in y_lo..=y_hi {
-                        let r = &p[yy * nx + x_lo..=yy * nx + x_hi];
-                        if r.iter().any(|&w| w > v) {
-                            is_max = false;
-                            break 'n;
-                        }
-                    }
-                }
-                if is_max {
-                    out.push((y, x, s, v));
-                }
-            }
-        }
-    }
-    out
 }
 
 /// skimage's `_prune_blobs` on (row, col, σ) float32 triples: a dropped
