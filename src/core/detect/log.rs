@@ -44,7 +44,7 @@
 //! threshold (by three tolerances) from their vertical passes alone are
 //! never finished: on sky-dominated frames that is two thirds of the cube
 //! at 30 ADU. Elsewhere, and for the exact
-//! cube, the scales are split over the cores (`std::thread::scope`); each
+//! cube, the scales are split over the cores (the same helpers); each
 //! pass runs row by row over column blocks whose accumulators stay in
 //! registers, compiled for the baseline and, on x86-64, for AVX2 and
 //! AVX-512, chosen at run time. Vectorising element-wise double arithmetic
@@ -782,25 +782,13 @@ fn scale_space_with<T: Lane>(image: &Image, sigmas: &[f32]) -> Vec<Vec<f32>> {
             .collect()
     };
     let mut planes: Vec<Vec<f32>> = vec![Vec::new(); sigmas.len()];
-    let results: Vec<Vec<(usize, Vec<f32>)>> = if groups == 1 {
-        vec![run_group(0)]
-    } else {
-        std::thread::scope(|sc| {
-            let handles: Vec<_> = (1..groups)
-                .map(|g| {
-                    let f = &run_group;
-                    sc.spawn(move || f(g))
-                })
-                .collect();
-            let mut res = vec![run_group(0)];
-            for h in handles {
-                // A worker only runs the loops above; if it panicked, so
-                // would the same work here: redo it on this thread.
-                res.push(h.join().unwrap_or_default());
-            }
-            res
-        })
-    };
+    // On the helper threads of `core::forkjoin`. A helper only runs the
+    // loops above; if one panicked, so would the same work here: its planes
+    // are redone on this thread below.
+    let results: Vec<Vec<(usize, Vec<f32>)>> = crate::core::forkjoin::run(groups, run_group)
+        .into_iter()
+        .map(Option::unwrap_or_default)
+        .collect();
     for group in results {
         for (i, plane) in group {
             planes[i] = plane;
