@@ -123,7 +123,13 @@ fn skipped_tiles_are_below_the_level_and_the_rest_is_unchanged() {
                 "{name} at {thr} ADU: {:.1}% of the voxels skipped",
                 100.0 * frac
             );
-            if name == "single" || name == "binary" {
+            // Tiles are left out by the AVX-512 scale space only.
+            #[cfg(target_arch = "x86_64")]
+            let leaves_out =
+                std::is_x86_feature_detected!("avx512f") && std::is_x86_feature_detected!("fma");
+            #[cfg(not(target_arch = "x86_64"))]
+            let leaves_out = false;
+            if leaves_out && (name == "single" || name == "binary") {
                 let want = if thr == 30.0 { 0.5 } else { 0.8 };
                 assert!(frac > want, "{name} at {thr}: only {frac:.3} skipped");
             }
