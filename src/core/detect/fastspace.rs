@@ -602,7 +602,6 @@ mod x86 {
     /// `colstat` holds, per column, max V₀, max −V₀ and max −V₂ over the
     /// band's rows.
     #[target_feature(enable = "avx512f,fma")]
-    #[inline(never)]
     fn tile_bounds(
         sh: &Shared,
         t: &Taps,
@@ -644,9 +643,6 @@ mod x86 {
                 }
             }
             *b = _mm512_reduce_add_ps(acc) * s2;
-        }
-        if std::env::var("DBG").is_ok() {
-            eprintln!("r {r} bounds {:?} w0 {:?}", &bounds[..], &win[0][..40]);
         }
     }
 
