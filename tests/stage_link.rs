@@ -570,8 +570,9 @@ fn check_safe_stop_and_recovery(o: &Outcome, what: &str) {
         .find(|m| m.text.contains("stage link restored"))
         .unwrap_or_else(|| panic!("{what}: no recovery message"));
     println!(
-        "{what}: fault after frame {}, down at frame {} ({}), up at frame {}",
-        o.fault_frame, down_msg.frame, down_msg.text, up_msg.frame
+        "{what}: fault after frame {}, down at frame {} ({}), up at frame {}; \
+         {} command(s) in flight dropped",
+        o.fault_frame, down_msg.frame, down_msg.text, up_msg.frame, rep.commands_in_flight_dropped
     );
     // The core stops commanding at once: the first frame it processes
     // after the failure is in the safe state (a handful of frames at most

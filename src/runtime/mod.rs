@@ -291,9 +291,12 @@ pub struct RunReport {
     pub core_ms: Vec<(u64, f64)>,
     /// Times the stage link went down.
     pub link_downs: u64,
-    /// Velocity commands issued after each link-down, until it came back:
-    /// must stay 0.
+    /// Motion commands the core issued while the link was down after it
+    /// had been told so: must stay 0.
     pub commands_while_down: u64,
+    /// Motion commands of frames the core had processed before it heard
+    /// of a failure, reaching the stage task after it: dropped, never sent.
+    pub commands_in_flight_dropped: u64,
 }
 
 impl RunReport {
@@ -331,7 +334,9 @@ struct PlantUpdate {
 
 /// Requests to the stage task, served in order.
 enum StageRequest {
-    Velocity(Point, u64, Instant),
+    /// Velocity, frame, frame time, and whether the core had been told the
+    /// link is down when it issued the command.
+    Velocity(Point, u64, Instant, bool),
     Stop(u64, Option<Instant>),
     Position(f64, oneshot::Sender<Option<Point>>),
 }
@@ -347,6 +352,7 @@ struct StageReport {
     latencies_ms: Vec<(u64, f64)>,
     link_downs: u64,
     commands_while_down: u64,
+    commands_in_flight_dropped: u64,
 }
 
 struct CoreReport {
@@ -552,6 +558,7 @@ impl Runtime {
                 core_ms: core.core_ms,
                 link_downs: stage.link_downs,
                 commands_while_down: stage.commands_while_down,
+                commands_in_flight_dropped: stage.commands_in_flight_dropped,
             })
         });
         Ok(Runtime {
@@ -808,7 +815,8 @@ async fn core_loop(
                     _ => {}
                 }
                 let fx = acq.command(cmd);
-                let refs = route(&fx, None, &stage_tx, last_frame, &mut messages).await;
+                let told = link_down.is_some();
+                let refs = route(&fx, None, &stage_tx, last_frame, told, &mut messages).await;
                 if refs.is_some() {
                     let _ = plant_tx.send(PlantUpdate { refs });
                 }
@@ -828,7 +836,9 @@ async fn core_loop(
                         let mut fx = Vec::new();
                         scripted(&mut acq, pos, &mut fx);
                         pos += 1;
-                        let refs = route(&fx, None, &stage_tx, last_frame, &mut messages).await;
+                        let told = link_down.is_some();
+                        let refs =
+                            route(&fx, None, &stage_tx, last_frame, told, &mut messages).await;
                         if refs.is_some() {
                             let _ = plant_tx.send(PlantUpdate { refs });
                         }
@@ -850,7 +860,8 @@ async fn core_loop(
                     fx.extend(acq.command(Command::StageLinkDown(why.clone())));
                 }
                 core_ms.push((k, t0.elapsed().as_secs_f64() * 1e3));
-                let refs = route(&fx, Some(at), &stage_tx, k, &mut messages).await;
+                let told = link_down.is_some();
+                let refs = route(&fx, Some(at), &stage_tx, k, told, &mut messages).await;
                 if lockstep || refs.is_some() {
                     let _ = plant_tx.send(PlantUpdate { refs });
                 }
@@ -881,12 +892,14 @@ async fn core_loop(
 }
 
 /// Send the stage effects to the stage task (in order), log the messages,
-/// and return the reference-fiber state to pass to the source.
+/// and return the reference-fiber state to pass to the source. `told`:
+/// the core has been told the stage link is down.
 async fn route(
     fx: &[Effect],
     at: Option<Instant>,
     stage_tx: &mpsc::Sender<StageRequest>,
     frame: u64,
+    told: bool,
     log: &mut Vec<Logged>,
 ) -> Option<bool> {
     let mut refs = None;
@@ -894,7 +907,9 @@ async fn route(
         match e {
             Effect::SetVelocity(v) => {
                 let at = at.unwrap_or_else(Instant::now);
-                let _ = stage_tx.send(StageRequest::Velocity(*v, frame, at)).await;
+                let _ = stage_tx
+                    .send(StageRequest::Velocity(*v, frame, at, told))
+                    .await;
             }
             Effect::StopStage => {
                 let _ = stage_tx.send(StageRequest::Stop(frame, at)).await;
@@ -948,10 +963,18 @@ async fn stage_loop<S: Stage>(
             req = rx.recv() => {
                 let Some(req) = req else { break };
                 match req {
-                    StageRequest::Velocity(v, k, at) => {
+                    StageRequest::Velocity(v, k, at, told) => {
                         if !up {
+                            // Never sent. Commands the core issued before
+                            // it heard of the failure (frames in flight
+                            // while a frozen server timed out) are not its
+                            // fault; motion after it was told would be.
                             if v != Point::default() {
-                                rep.commands_while_down += 1;
+                                if told {
+                                    rep.commands_while_down += 1;
+                                } else {
+                                    rep.commands_in_flight_dropped += 1;
+                                }
                             }
                             continue;
                         }
