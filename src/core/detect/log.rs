@@ -688,14 +688,8 @@ pub fn scale_space_screened(image: &Image, sigmas: &[f32], below: f32) -> Vec<Ve
     if !super::fastspace::supported() || nx == 0 || ny == 0 {
         return scale_space_with::<f32>(image, sigmas);
     }
-    let owned;
-    let img: &[f32] = match image.as_slice() {
-        Some(s) => s,
-        None => {
-            owned = image.iter().copied().collect::<Vec<f32>>();
-            &owned
-        }
-    };
+    let pixels = super::row_major(image);
+    let img: &[f32] = &pixels;
     let kernels: Vec<Kernels> = sigmas.iter().map(|&s| Kernels::new(s)).collect();
     let job = super::fastspace::Job {
         img,
@@ -743,14 +737,8 @@ fn workers(nx: usize, ny: usize, sigmas: &[f32]) -> usize {
 
 fn scale_space_with<T: Lane>(image: &Image, sigmas: &[f32]) -> Vec<Vec<f32>> {
     let (ny, nx) = image.dim();
-    let std_img;
-    let img: &[f32] = match image.as_slice() {
-        Some(s) => s,
-        None => {
-            std_img = image.iter().copied().collect::<Vec<f32>>();
-            &std_img
-        }
-    };
+    let pixels = super::row_major(image);
+    let img: &[f32] = &pixels;
     // Cost of a scale ∝ (r + 1); split the scales into balanced groups.
     let cost: Vec<usize> = sigmas
         .iter()
@@ -823,14 +811,8 @@ pub fn blob_log(image: &Image, params: &LogParams) -> Result<Vec<LogPeak>, Detec
         return blob_log_exact(image, params);
     }
     let (ny, nx) = image.dim();
-    let owned;
-    let img: &[f32] = match image.as_slice() {
-        Some(s) => s,
-        None => {
-            owned = image.iter().copied().collect::<Vec<f32>>();
-            &owned
-        }
-    };
+    let pixels = super::row_major(image);
+    let img: &[f32] = &pixels;
     let sigmas = params.sigmas();
     // max |pixel|: on finite floats the order of |v|'s bits is that of |v|
     // (a form that vectorises).

@@ -60,6 +60,15 @@ impl DetectError {
     }
 }
 
+/// The image's pixels in row-major order: borrowed when it is stored so
+/// (every frame the tool makes), else copied.
+pub(crate) fn row_major(image: &Image) -> std::borrow::Cow<'_, [f32]> {
+    match image.as_slice() {
+        Some(s) => std::borrow::Cow::Borrowed(s),
+        None => std::borrow::Cow::Owned(image.iter().copied().collect()),
+    }
+}
+
 /// Refuse empty images and non-finite pixels, naming the first bad one.
 pub(crate) fn check_image(image: &Image) -> Result<(), DetectError> {
     let (ny, nx) = image.dim();

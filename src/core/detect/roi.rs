@@ -63,14 +63,8 @@ fn measure_one(image: &Image, pred: Point, sigma: f64, p: &RoiParams) -> Option<
         return None;
     }
     let (wx0, wy0, wx1, wy1) = (wx0 as usize, wy0 as usize, wx1 as usize, wy1 as usize);
-    let owned;
-    let img: &[f32] = match image.as_slice() {
-        Some(s) => s,
-        None => {
-            owned = image.iter().copied().collect::<Vec<f32>>();
-            &owned
-        }
-    };
+    let pixels = super::row_major(image);
+    let img: &[f32] = &pixels;
     // The full-frame response (exactly), evaluated on the window only.
     let sigma32 = sigma as f32;
     let k = Kernels::new(sigma32);
