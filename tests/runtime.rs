@@ -242,13 +242,24 @@ fn live_interface_skips_frames_but_the_recording_has_every_one() {
     let counters = live.counters().unwrap();
     let mut seen = Vec::new();
     let mut last_stats = None;
-    // A slow interface: 3 ms per update against sub-millisecond frames.
+    // A slow interface, slow by construction whatever the machine's speed:
+    // after its first update it reads nothing more until the display queue
+    // has overflowed (or the run is over, which with 120 frames against a
+    // queue of a few would be a failure below).
     while let Ok(u) = live.link.updates.recv() {
         assert_eq!(u.telemetry.frame, u.snapshot.frame);
         assert!(u.stats.processed > u.snapshot.frame);
         seen.push(u.snapshot.frame);
         last_stats = Some(u.stats);
-        std::thread::sleep(Duration::from_millis(3));
+        if seen.len() == 1 {
+            let deadline = std::time::Instant::now() + Duration::from_secs(120);
+            while Counters::get(&counters.display_dropped) == 0
+                && Counters::get(&counters.processed) < n as u64
+                && std::time::Instant::now() < deadline
+            {
+                std::thread::sleep(Duration::from_millis(1));
+            }
+        }
         if seen.len() == 5 {
             // Paused: the source checks before each frame, so at most the
             // frame it was making when asked is still finished, however
@@ -262,7 +273,7 @@ fn live_interface_skips_frames_but_the_recording_has_every_one() {
         }
     }
     let stats = last_stats.unwrap();
-    let rep = live.finish().unwrap();
+    let rep = live.finish(None).unwrap();
     assert_eq!(rep.produced, n as u64);
     assert_eq!(rep.processed, n as u64);
     assert_eq!(rep.telemetry_rows, n as u64);

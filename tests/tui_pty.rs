@@ -22,6 +22,9 @@ struct Pty {
     raw: Arc<Mutex<Vec<u8>>>,
     writer: Box<dyn Write + Send>,
     child: Box<dyn portable_pty::Child + Send + Sync>,
+    /// Set by the reader once the child's side of the pty is closed and
+    /// everything it wrote has been read.
+    eof: Arc<std::sync::atomic::AtomicBool>,
 }
 
 impl Pty {
@@ -47,7 +50,8 @@ impl Pty {
         let writer = pty.master.take_writer().unwrap();
         let parser = Arc::new(Mutex::new(vt100::Parser::new(nz(ROWS), nz(COLS), 0)));
         let raw = Arc::new(Mutex::new(Vec::new()));
-        let (p2, r2) = (parser.clone(), raw.clone());
+        let eof = Arc::new(std::sync::atomic::AtomicBool::new(false));
+        let (p2, r2, e2) = (parser.clone(), raw.clone(), eof.clone());
         std::thread::spawn(move || {
             let mut buf = [0u8; 65536];
             loop {
@@ -59,6 +63,7 @@ impl Pty {
                     }
                 }
             }
+            e2.store(true, std::sync::atomic::Ordering::SeqCst);
         });
         // The master must outlive the child's session.
         std::mem::forget(pty.master);
@@ -67,6 +72,20 @@ impl Pty {
             raw,
             writer,
             child,
+            eof,
+        }
+    }
+
+    /// After the child exited: wait until its last output has been read
+    /// (the reader sees the end of the pty), however slow the machine.
+    fn drained(&self) {
+        let t0 = Instant::now();
+        while !self.eof.load(std::sync::atomic::Ordering::SeqCst) {
+            assert!(
+                t0.elapsed() < Duration::from_secs(30),
+                "the pty never closed"
+            );
+            std::thread::sleep(Duration::from_millis(10));
         }
     }
 
@@ -136,7 +155,7 @@ fn pick_the_star_confirm_and_reach_holding() {
     p.send(b"q");
     let status = p.wait_exit(Duration::from_secs(30));
     assert!(status.success(), "{status:?}");
-    std::thread::sleep(Duration::from_millis(200));
+    p.drained();
     let parser = p.parser.lock().unwrap();
     assert!(
         !parser.screen().alternate_screen(),
@@ -161,7 +180,7 @@ fn terminal_is_restored_after_a_bad_theme_and_on_ctrl_c() {
     let mut p = Pty::spawn(&["run", "--theme", "no-such-theme"]);
     let status = p.wait_exit(Duration::from_secs(30));
     assert!(!status.success());
-    std::thread::sleep(Duration::from_millis(200));
+    p.drained();
     assert!(
         p.screen().contains("unknown theme `no-such-theme`"),
         "{}",
@@ -178,7 +197,7 @@ fn terminal_is_restored_after_a_bad_theme_and_on_ctrl_c() {
     p.send(b"\x03");
     let status = p.wait_exit(Duration::from_secs(30));
     assert!(status.success(), "{status:?}");
-    std::thread::sleep(Duration::from_millis(200));
+    p.drained();
     assert!(!p.parser.lock().unwrap().screen().alternate_screen());
 }
 
@@ -329,7 +348,7 @@ fn sigterm_restores_the_terminal_and_says_why() {
         assert!(ok.success());
         let status = p.wait_exit(Duration::from_secs(30));
         assert!(!status.success(), "{sig}: {status:?}");
-        std::thread::sleep(Duration::from_millis(200));
+        p.drained();
         let parser = p.parser.lock().unwrap();
         let screen = parser.screen();
         assert!(
