@@ -58,8 +58,27 @@ fn main() -> std::process::ExitCode {
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(e) => {
-            eprintln!("smfcouple: {e:#}");
-            std::process::ExitCode::FAILURE
+            say(format!("smfcouple: {e:#}"));
+            match e.downcast_ref::<commands::Exit>() {
+                Some(x) => std::process::ExitCode::from(x.code),
+                None => std::process::ExitCode::FAILURE,
+            }
         }
+    }
+}
+
+/// The last line on stderr. Not eprintln!: stderr may be a terminal that is
+/// gone (a failed write must not turn into a panic) or one that no longer
+/// reads (the write must not hold the process): it is written from a
+/// thread of its own, waited for at most 300 ms.
+fn say(line: String) {
+    let (tx, rx) = std::sync::mpsc::channel();
+    let spawned = std::thread::Builder::new().spawn(move || {
+        use std::io::Write;
+        let _ = writeln!(std::io::stderr(), "{line}");
+        let _ = tx.send(());
+    });
+    if spawned.is_ok() {
+        let _ = rx.recv_timeout(std::time::Duration::from_millis(300));
     }
 }

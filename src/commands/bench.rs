@@ -187,6 +187,13 @@ pub fn measure(only: Option<&str>, scale: f64) -> anyhow::Result<BTreeMap<String
         out.insert("pipeline_latency_sim_p99_ms".into(), l.p99);
         out.insert("pipeline_latency_sim_median_ms".into(), l.p50);
     }
+    if want("soak_rss_growth_mb") {
+        // Resident memory at 30,000 frames minus at 5,000 (scale shortens
+        // the run, never below 10,000 frames).
+        let frames = ((30_000.0 * scale.min(1.0)) as usize).max(10_000);
+        let (growth, _, _) = crate::runtime::bench::soak_rss_growth(5_000, frames)?;
+        out.insert("soak_rss_growth_mb".into(), growth);
+    }
     if want("stage_roundtrip_ms") || want("stage_roundtrip_p99_ms") {
         let (median, p99) = crate::runtime::bench::stage_roundtrip(2000)?;
         out.insert("stage_roundtrip_ms".into(), median);

@@ -89,6 +89,7 @@ pub fn open_source(a: &Args) -> anyhow::Result<(Source, ReplayLoop, Vec<String>)
 }
 
 pub fn run(a: &Args) -> anyhow::Result<()> {
+    crate::tui::terminal::catch_stop_signals();
     let (theme, themes) = crate::commands::run::load_themes(&a.theme)?;
     let (source, rl, problems) = open_source(a)?;
     let period = crate::tui::replay::frame_gap(rl.acq.config().frame_period)
@@ -121,5 +122,8 @@ pub fn run(a: &Args) -> anyhow::Result<()> {
     let mut driver = ReplayDriver::spawn(source, rl, period, !a.paused, problems);
     let result = crate::tui::terminal::run(app, &driver.link);
     driver.stop();
-    Ok(result?)
+    match result?.reason() {
+        None => Ok(()),
+        Some(why) => anyhow::bail!(why),
+    }
 }

@@ -85,6 +85,9 @@ pub fn load_themes(name: &str) -> anyhow::Result<(Theme, Vec<Theme>)> {
 }
 
 pub fn run(a: &Args) -> anyhow::Result<()> {
+    // From here on a stop signal ends the run through the interface's loop
+    // (stage stopped), not by killing the process.
+    crate::tui::terminal::catch_stop_signals();
     let (theme, themes) = load_themes(&a.theme)?;
     let scene = Scene::load(&a.scene)?;
     let period = match a.frame_period {
@@ -129,9 +132,17 @@ pub fn run(a: &Args) -> anyhow::Result<()> {
     app.mfd = mfd;
     let live = Live::start(sim, cfg)?;
     let result = crate::tui::terminal::run(app, &live.link);
-    // The run ends either way: the stage stops, the recording is closed.
-    let finished = live.finish();
+    // The run ends either way: the stage stops, the recording is closed
+    // (its event log ends with the reason).
+    let why = match &result {
+        Ok(ended) => ended.reason(),
+        Err(e) => Some(format!("the interface failed: {e}")),
+    };
+    let finished = live.finish(why.as_deref());
     result?;
     finished?;
-    Ok(())
+    match why {
+        None => Ok(()),
+        Some(why) => anyhow::bail!(why),
+    }
 }

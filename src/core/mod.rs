@@ -10,6 +10,7 @@ pub mod contamination;
 pub mod control;
 pub mod coupling;
 pub mod detect;
+pub mod events;
 pub mod forkjoin;
 pub mod frame;
 pub mod identify;

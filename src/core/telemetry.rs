@@ -175,46 +175,84 @@ pub struct Summary {
     pub frames_dropped: u64,
 }
 
-/// Summarize telemetry rows.
-pub fn summarize(rows: &[TelemetryRow], frames_dropped: u64) -> Summary {
-    let first_with = |pred: &dyn Fn(&TelemetryRow) -> bool| rows.iter().find(|r| pred(r));
-    let locked = first_with(&|r| r.state == "holding").map(|r| r.frame);
-    let ident = first_with(&|r| r.fiber_x.is_finite());
-    let last: Vec<&TelemetryRow> = rows.iter().rev().take(50).collect();
-    let mut seps: Vec<f64> = last
-        .iter()
-        .map(|r| r.separation_mfd)
-        .filter(|v| v.is_finite())
-        .collect();
-    seps.sort_by(f64::total_cmp);
-    let median = if seps.is_empty() {
-        f64::NAN
-    } else if seps.len() % 2 == 1 {
-        seps[seps.len() / 2]
-    } else {
-        0.5 * (seps[seps.len() / 2 - 1] + seps[seps.len() / 2])
-    };
-    let mean = |f: &dyn Fn(&TelemetryRow) -> f64| {
-        let v: Vec<f64> = last
+/// The summary built row by row, in constant memory whatever the run's
+/// length: the first frames of identification and lock, and the last 50
+/// rows for the final figures.
+#[derive(Clone, Debug, Default)]
+pub struct SummaryBuilder {
+    frames: usize,
+    locked: Option<u64>,
+    ident: Option<(u64, f64)>,
+    last: std::collections::VecDeque<TelemetryRow>,
+}
+
+/// Rows the final figures are taken over.
+const LAST: usize = 50;
+
+impl SummaryBuilder {
+    pub fn push(&mut self, r: &TelemetryRow) {
+        self.frames += 1;
+        if self.locked.is_none() && r.state == "holding" {
+            self.locked = Some(r.frame);
+        }
+        if self.ident.is_none() && r.fiber_x.is_finite() {
+            self.ident = Some((r.frame, r.separation_mfd));
+        }
+        if self.last.len() == LAST {
+            self.last.pop_front();
+        }
+        self.last.push_back(r.clone());
+    }
+
+    pub fn finish(&self, frames_dropped: u64) -> Summary {
+        let mut seps: Vec<f64> = self
+            .last
             .iter()
-            .map(|r| f(r))
+            .map(|r| r.separation_mfd)
             .filter(|v| v.is_finite())
             .collect();
-        if v.is_empty() {
+        seps.sort_by(f64::total_cmp);
+        let median = if seps.is_empty() {
             f64::NAN
+        } else if seps.len() % 2 == 1 {
+            seps[seps.len() / 2]
         } else {
-            v.iter().sum::<f64>() / v.len() as f64
+            0.5 * (seps[seps.len() / 2 - 1] + seps[seps.len() / 2])
+        };
+        // Newest first, as the figures have always been summed.
+        let mean = |f: &dyn Fn(&TelemetryRow) -> f64| {
+            let v: Vec<f64> = self
+                .last
+                .iter()
+                .rev()
+                .map(f)
+                .filter(|v| v.is_finite())
+                .collect();
+            if v.is_empty() {
+                f64::NAN
+            } else {
+                v.iter().sum::<f64>() / v.len() as f64
+            }
+        };
+        Summary {
+            frames: self.frames,
+            locked_at_frame: self.locked,
+            identified_at_frame: self.ident.map(|(k, _)| k),
+            initial_separation_mfd: self.ident.map_or(f64::NAN, |(_, s)| s),
+            final_separation_mfd: median,
+            r_mean_last50: mean(&|r| r.r_avg10),
+            eta_mean_last50: mean(&|r| r.eta),
+            final_state: self.last.back().map_or(String::new(), |r| r.state.clone()),
+            frames_dropped,
         }
-    };
-    Summary {
-        frames: rows.len(),
-        locked_at_frame: locked,
-        identified_at_frame: ident.map(|r| r.frame),
-        initial_separation_mfd: ident.map_or(f64::NAN, |r| r.separation_mfd),
-        final_separation_mfd: median,
-        r_mean_last50: mean(&|r| r.r_avg10),
-        eta_mean_last50: mean(&|r| r.eta),
-        final_state: rows.last().map_or(String::new(), |r| r.state.clone()),
-        frames_dropped,
     }
+}
+
+/// Summarize telemetry rows.
+pub fn summarize(rows: &[TelemetryRow], frames_dropped: u64) -> Summary {
+    let mut b = SummaryBuilder::default();
+    for r in rows {
+        b.push(r);
+    }
+    b.finish(frames_dropped)
 }

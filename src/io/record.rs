@@ -21,6 +21,8 @@ use std::path::{Path, PathBuf};
 
 /// The telemetry file of a recording.
 pub const TELEMETRY_FILE: &str = "telemetry.csv";
+/// The run's state changes, one JSON object a line ([`crate::core::events::Event`]).
+pub const EVENTS_FILE: &str = "events.jsonl";
 
 #[derive(Debug, thiserror::Error)]
 pub enum RecordError {
@@ -44,6 +46,8 @@ pub enum RecordError {
     },
     #[error("frame {frame}: a recording window keeps no star fields (leave them out)")]
     WindowFields { frame: u64 },
+    #[error("{file}: cannot write the event log: {reason}")]
+    Events { file: String, reason: String },
 }
 
 /// The part of the detector a recording keeps: columns `x0..x0 + width`,
@@ -220,6 +224,24 @@ impl Recorder {
     }
 
     /// Flushes the telemetry.
+    /// Append one state change to the recording's event log (written and
+    /// flushed at once: a run that ends abruptly keeps its reasons).
+    pub fn event(&mut self, e: &crate::core::events::Event) -> Result<(), RecordError> {
+        use std::io::Write;
+        let path = self.dir.join(EVENTS_FILE);
+        let fail = |reason: String| RecordError::Events {
+            file: path.display().to_string(),
+            reason,
+        };
+        let line = serde_json::to_string(e).map_err(|x| fail(x.to_string()))?;
+        let mut f = std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(&path)
+            .map_err(|x| fail(x.to_string()))?;
+        writeln!(f, "{line}").map_err(|x| fail(x.to_string()))
+    }
+
     pub fn finish(self) -> Result<(), RecordError> {
         Ok(self.telemetry.finish()?)
     }

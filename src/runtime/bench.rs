@@ -168,3 +168,50 @@ pub fn stage_roundtrip(n: usize) -> anyhow::Result<(f64, f64)> {
 pub fn stage_roundtrip_ms() -> anyhow::Result<f64> {
     Ok(stage_roundtrip(2000)?.0)
 }
+
+/// Resident memory of this process, MB (Linux `/proc/self/statm`; NaN
+/// where it cannot be read).
+pub fn rss_mb() -> f64 {
+    let page = 4096.0;
+    std::fs::read_to_string("/proc/self/statm")
+        .ok()
+        .and_then(|s| s.split_whitespace().nth(1)?.parse::<f64>().ok())
+        .map_or(f64::NAN, |pages| pages * page / 1e6)
+}
+
+/// `soak_rss_growth_mb`: the default scene through the runtime, unpaced
+/// in lock-step (the headless run's own set-up: telemetry summarized row
+/// by row, no rows or timings kept), resident memory at frame `at` and at
+/// frame `frames`; returns the growth between them, MB. A run that holds
+/// its memory grows by next to nothing once warm.
+pub fn soak_rss_growth(at: u64, frames: usize) -> anyhow::Result<(f64, f64, f64)> {
+    let scene = Scene::preset("single").ok_or_else(|| anyhow::anyhow!("no single preset"))?;
+    let sim = Simulator::new(scene, 5)?;
+    let cfg = RuntimeConfig {
+        frames,
+        keep_rows: false,
+        keep_timings: false,
+        ..RuntimeConfig::default()
+    };
+    let (early, late) = runtime()?.block_on(async move {
+        let run = Runtime::start(Source::Simulator(Box::new(sim)), cfg).await?;
+        let shown = spawn_counting_display(&run);
+        let counters = run.counters.clone();
+        // Sample when the core passes `at`, without slowing it down.
+        let sampler = tokio::spawn(async move {
+            loop {
+                if super::Counters::get(&counters.processed) >= at {
+                    return rss_mb();
+                }
+                tokio::time::sleep(Duration::from_millis(2)).await;
+            }
+        });
+        let rep = run.finish().await?;
+        let late = rss_mb();
+        shown.abort();
+        let early = sampler.await.unwrap_or(f64::NAN);
+        anyhow::ensure!(rep.processed == frames as u64, "the soak run lost frames");
+        Ok::<_, anyhow::Error>((early, late))
+    })?;
+    Ok((late - early, early, late))
+}

@@ -58,10 +58,11 @@ use crate::core::acquire::{
     AcquireConfig, AcquireError, Acquisition, Command, Effect, Level, Phase, Snapshot,
 };
 use crate::core::closed_loop::Script;
+use crate::core::events::{Event, EventLog};
 use crate::core::frame::{Frame, Point};
 use crate::core::sim::simulator::Simulator;
 use crate::core::sim::stage::{StageModel, StageParams};
-use crate::core::telemetry::{Telemetry, TelemetryRow};
+use crate::core::telemetry::{SummaryBuilder, Telemetry, TelemetryRow};
 use crate::io::archive::Archive;
 use crate::io::record::{RecordError, Recorder};
 use crate::io::telemetry::{TelemetryError, TelemetryWriter};
@@ -176,6 +177,11 @@ pub struct RuntimeConfig {
     /// the queue is full the frame is skipped for the interface (counted in
     /// `display_dropped`), never for the telemetry.
     pub observe: Option<usize>,
+    /// Keep every frame's latency and core time in the report (the
+    /// benchmarks want them; a long run would grow by 32 bytes a frame).
+    pub keep_timings: bool,
+    /// Print each state change to stderr as it happens, one line each.
+    pub print_events: bool,
 }
 
 impl Default for RuntimeConfig {
@@ -192,6 +198,8 @@ impl Default for RuntimeConfig {
             telemetry: None,
             recorder: None,
             observe: None,
+            keep_timings: true,
+            print_events: false,
         }
     }
 }
@@ -221,6 +229,8 @@ pub struct Observed {
 pub struct SourceControl {
     paused: AtomicBool,
     stop: AtomicBool,
+    /// Why the run was ended from outside, for the event log.
+    reason: Mutex<Option<String>>,
 }
 
 impl SourceControl {
@@ -232,6 +242,22 @@ impl SourceControl {
     }
     pub fn stop(&self) {
         self.stop.store(true, Ordering::SeqCst);
+    }
+    /// End the run for `reason` (the operator was lost, a signal): the
+    /// event log ends with it.
+    pub fn stop_because(&self, reason: &str) {
+        let mut r = self.reason.lock().unwrap_or_else(|e| e.into_inner());
+        if r.is_none() {
+            *r = Some(reason.to_string());
+        }
+        drop(r);
+        self.stop();
+    }
+    fn stop_reason(&self) -> Option<String> {
+        self.reason
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .clone()
     }
     pub fn stopped(&self) -> bool {
         self.stop.load(Ordering::SeqCst)
@@ -258,6 +284,11 @@ pub enum RuntimeError {
     Task(&'static str, String),
 }
 
+/// The slowest paced camera: one frame an hour.
+pub const MIN_PACED_HZ: f64 = 1.0 / 3600.0;
+/// The fastest paced camera, frames per second.
+pub const MAX_PACED_HZ: f64 = 1e6;
+
 /// A message of the core, with the frame it came with.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Logged {
@@ -269,7 +300,16 @@ pub struct Logged {
 /// What a run amounted to.
 #[derive(Debug)]
 pub struct RunReport {
+    /// Every row, when asked for with `RuntimeConfig::keep_rows`.
     pub rows: Vec<TelemetryRow>,
+    /// The summary's figures, built row by row in constant memory.
+    pub summary: SummaryBuilder,
+    /// Every change of state, with its reason where it has one; the last
+    /// one is the run's end when it was ended from outside.
+    pub events: Vec<Event>,
+    /// Why the run ended where it did: the last state's reason, or the
+    /// reason it was ended from outside.
+    pub reason: Option<String>,
     pub messages: Vec<Logged>,
     /// Frames the source could not read (file, HDU, what was wrong), in
     /// order; the run went on past them.
@@ -374,12 +414,12 @@ impl Runtime {
             });
         }
         if let Some(hz) = cfg.paced_hz
-            && !(hz > 0.0 && hz.is_finite())
+            && !(hz.is_finite() && (MIN_PACED_HZ..=MAX_PACED_HZ).contains(&hz))
         {
             return Err(RuntimeError::Setting {
                 field: "paced_hz",
                 value: hz.to_string(),
-                expected: "a positive frame rate",
+                expected: "a frame rate from 1 frame an hour (0.000278) to 1 MHz",
             });
         }
         let period = match &source {
@@ -510,6 +550,7 @@ impl Runtime {
             acq,
             cfg.script.clone(),
             cfg.lockstep,
+            cfg.keep_timings,
             frame_rx,
             cmd_rx,
             stage_tx,
@@ -526,6 +567,8 @@ impl Runtime {
                 recorder: cfg.recorder.take(),
                 observe: observe_tx,
                 keep: cfg.keep_rows,
+                print_events: cfg.print_events,
+                control: control.clone(),
             },
             counters.clone(),
         ));
@@ -537,14 +580,17 @@ impl Runtime {
             let core = core_task
                 .await
                 .map_err(|e| RuntimeError::Task("core", e.to_string()))?;
-            let rows = tele_task
+            let tele = tele_task
                 .await
                 .map_err(|e| RuntimeError::Task("telemetry", e.to_string()))??;
             let stage = stage_task
                 .await
                 .map_err(|e| RuntimeError::Task("stage", e.to_string()))?;
             Ok(RunReport {
-                rows,
+                rows: tele.rows,
+                summary: tele.summary,
+                events: tele.events,
+                reason: tele.reason,
                 messages: core.messages,
                 problems: core.problems,
                 final_phase: core.final_phase,
@@ -774,6 +820,7 @@ async fn core_loop(
     mut acq: Acquisition,
     script: Script,
     lockstep: bool,
+    keep_timings: bool,
     mut frame_rx: mpsc::Receiver<Timed>,
     mut cmd_rx: mpsc::UnboundedReceiver<Command>,
     stage_tx: mpsc::Sender<StageRequest>,
@@ -832,7 +879,9 @@ async fn core_loop(
                             level: Level::Error,
                             text: p.clone(),
                         });
-                        problems.push(p);
+                        if problems.len() < MAX_KEPT {
+                            problems.push(p);
+                        }
                         let mut fx = Vec::new();
                         scripted(&mut acq, pos, &mut fx);
                         pos += 1;
@@ -859,7 +908,9 @@ async fn core_loop(
                 {
                     fx.extend(acq.command(Command::StageLinkDown(why.clone())));
                 }
-                core_ms.push((k, t0.elapsed().as_secs_f64() * 1e3));
+                if keep_timings {
+                    core_ms.push((k, t0.elapsed().as_secs_f64() * 1e3));
+                }
                 let told = link_down.is_some();
                 let refs = route(&fx, Some(at), &stage_tx, k, told, &mut messages).await;
                 if lockstep || refs.is_some() {
@@ -876,6 +927,9 @@ async fn core_loop(
                     .iter()
                     .map(|m| (m.level, m.text.clone()))
                     .collect();
+                // The report keeps the first MAX_KEPT; later ones still
+                // reach the telemetry and the interface.
+                messages.truncate(MAX_KEPT);
                 passed = messages.len();
                 if tele_tx.send((frame, snap, news)).await.is_err() {
                     break;
@@ -890,6 +944,10 @@ async fn core_loop(
         final_phase: acq.phase().clone(),
     }
 }
+
+/// Most messages and problems a report keeps (a run of hours must not
+/// grow without bound).
+const MAX_KEPT: usize = 10_000;
 
 /// Send the stage effects to the stage task (in order), log the messages,
 /// and return the reference-fiber state to pass to the source. `told`:
@@ -1058,6 +1116,31 @@ struct Outputs {
     recorder: Option<Recorder>,
     observe: Option<std::sync::mpsc::SyncSender<Observed>>,
     keep: bool,
+    print_events: bool,
+    control: Arc<SourceControl>,
+}
+
+/// What the telemetry task hands back.
+struct TeleReport {
+    rows: Vec<TelemetryRow>,
+    summary: SummaryBuilder,
+    events: Vec<Event>,
+    reason: Option<String>,
+}
+
+/// Log one state change: stderr (a failed write is not an error: the
+/// terminal may be gone) and the recording's event log.
+fn log_event(e: &Event, out: &mut Outputs, err: &mut Option<RuntimeError>) {
+    if out.print_events {
+        use std::io::Write;
+        let _ = writeln!(std::io::stderr(), "smfcouple: {}", e.line());
+    }
+    if let Some(r) = out.recorder.as_mut()
+        && let Err(x) = r.event(e)
+        && err.is_none()
+    {
+        *err = Some(x.into());
+    }
 }
 
 async fn telemetry_loop(
@@ -1065,13 +1148,20 @@ async fn telemetry_loop(
     mut rx: mpsc::Receiver<ToTelemetry>,
     mut out: Outputs,
     counters: Arc<Counters>,
-) -> Result<Vec<TelemetryRow>, RuntimeError> {
+) -> Result<TeleReport, RuntimeError> {
     let mut rows = Vec::new();
+    let mut summary = SummaryBuilder::default();
+    let mut events = EventLog::default();
     let mut err: Option<RuntimeError> = None;
     // Messages of frames the interface had no room for go with the next.
     let mut unsent: Vec<(Level, String)> = Vec::new();
     while let Some((frame, snap, news)) = rx.recv().await {
         let row = telemetry.row(&frame, &snap);
+        summary.push(&row);
+        if let Some(e) = events.observe(row.frame, row.t, &snap.phase) {
+            let e = e.clone();
+            log_event(&e, &mut out, &mut err);
+        }
         if err.is_none() {
             if let Some(w) = out.writer.as_mut()
                 && let Err(e) = w.write(&row)
@@ -1110,6 +1200,14 @@ async fn telemetry_loop(
             rows.push(row);
         }
     }
+    let mut reason = events.reason().map(str::to_string);
+    if let Some(why) = out.control.stop_reason()
+        && let Some(e) = events.end(&why)
+    {
+        let e = e.clone();
+        log_event(&e, &mut out, &mut err);
+        reason = Some(why);
+    }
     if let Some(e) = err {
         return Err(e);
     }
@@ -1119,5 +1217,10 @@ async fn telemetry_loop(
     if let Some(r) = out.recorder {
         r.finish()?;
     }
-    Ok(rows)
+    Ok(TeleReport {
+        rows,
+        summary,
+        events: events.events,
+        reason,
+    })
 }

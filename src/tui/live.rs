@@ -88,11 +88,16 @@ impl Live {
 
     /// End the run (the stage is stopped) and wait for everything to
     /// drain: the telemetry and the recording are complete after this.
-    pub fn finish(mut self) -> Result<RunReport, RuntimeError> {
+    /// `reason`: why the run was ended from outside (the operator lost, a
+    /// signal), the last entry of its event log.
+    pub fn finish(mut self, reason: Option<&str>) -> Result<RunReport, RuntimeError> {
         let Some(run) = self.run.take() else {
             return Err(RuntimeError::Task("interface", "finished twice".into()));
         };
-        run.control.stop();
+        match reason {
+            Some(why) => run.control.stop_because(why),
+            None => run.control.stop(),
+        }
         let Live {
             link,
             tokio,
