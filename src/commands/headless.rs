@@ -15,14 +15,17 @@
 use crate::commands::simulate::scene_keys;
 use crate::core::acquire::{AcquireConfig, AutoSelect, TargetPoint};
 use crate::core::closed_loop::{ClosedLoop, Script};
+use crate::core::events::Event;
 use crate::core::replay::ReplayLoop;
 use crate::core::sim::scene::{Scene, TipTilt};
-use crate::core::telemetry::{Summary, TelemetryRow, summarize};
+use crate::core::telemetry::{Summary, TelemetryRow};
 use crate::io::archive::Archive;
 use crate::io::fits::{HeaderKey, KeyValue, PixelType, WriteOptions, read_frame_keys};
 use crate::io::record::Recorder;
 use crate::io::telemetry::TelemetryWriter;
-use crate::runtime::{Runtime, RuntimeConfig, Source, StageLink, spawn_counting_display};
+use crate::runtime::{
+    MAX_PACED_HZ, MIN_PACED_HZ, Runtime, RuntimeConfig, Source, StageLink, spawn_counting_display,
+};
 use serde::{Deserialize, Serialize};
 use std::path::PathBuf;
 
@@ -59,11 +62,16 @@ pub struct Args {
     #[arg(long)]
     pub json: bool,
     /// The fiber stage: `tcp://HOST:PORT` for a `stage-server`; default
-    /// the simulator's own stage. A server on the wall clock wants a paced
-    /// camera (`--paced-hz 20` for the default 50 ms frames); one started
-    /// with `--clock client` follows the frame times at any speed.
+    /// the simulator's own stage. A stage server moves on the wall clock,
+    /// so with --stage the simulated camera is paced at its frame period
+    /// (20 frames a second for the default 50 ms) unless --paced-hz says
+    /// otherwise; --unpaced runs it as fast as the core takes frames, for
+    /// a server started with `--clock client`, which follows frame times.
     #[arg(long)]
     pub stage: Option<String>,
+    /// With --stage: do not pace the camera (see --stage).
+    #[arg(long)]
+    pub unpaced: bool,
     /// Pace the simulated camera at this many frames per second of wall
     /// time; it then free-runs (stage commands act when they arrive) and
     /// its frame period is 1/HZ unless --frame-period says otherwise (the
@@ -132,6 +140,7 @@ impl Default for Args {
             record_no_fields: false,
             record_window: None,
             stage: None,
+            unpaced: false,
             paced_hz: None,
             frame_period: None,
             stage_timeout_ms: 50,
@@ -154,6 +163,11 @@ pub struct RunSummary {
     /// Frames the paced camera made more than one period late.
     pub frames_late: u64,
     pub stage_link_downs: u64,
+    /// Every change of state (frame, frame time, from, to, reason).
+    pub events: Vec<Event>,
+    /// Why the run ended where it did (the final state's reason, or what
+    /// ended it from outside); absent when it simply ran its frames.
+    pub reason: Option<String>,
 }
 
 /// What a headless run produced.
@@ -240,8 +254,8 @@ pub fn build(a: &Args) -> anyhow::Result<ClosedLoop> {
     }
     if let Some(hz) = a.paced_hz {
         anyhow::ensure!(
-            hz > 0.0 && hz.is_finite(),
-            "--paced-hz is a frame rate above 0, got {hz}"
+            hz.is_finite() && (MIN_PACED_HZ..=MAX_PACED_HZ).contains(&hz),
+            "--paced-hz is a frame rate from {MIN_PACED_HZ:.6} (one frame an hour) to {MAX_PACED_HZ} per second, got {hz}"
         );
         scene.set_frame_period(1.0 / hz);
     }
@@ -281,16 +295,49 @@ fn recorder(a: &Args, scene: Option<&Scene>) -> anyhow::Result<Option<Recorder>>
 /// the runtime's tasks: the simulator (in lock-step with its own stage, so
 /// the closed loop's telemetry exactly, or paced, or over a stage server),
 /// a recorded archive (`--fits`) or a watched directory (`--watch`).
-/// Ctrl-C ends the run early with its summary.
+/// Ctrl-C, SIGTERM and SIGHUP end the run early with its summary (the
+/// stage stopped, the reason in its event log).
 pub fn execute(a: &Args) -> anyhow::Result<Outcome> {
+    execute_with(
+        a,
+        Keep {
+            keep_rows: true,
+            print_events: false,
+        },
+    )
+}
+
+/// What a headless run keeps and says besides its summary.
+#[derive(Clone, Copy, Debug)]
+pub struct Keep {
+    /// Every telemetry row in the [`Outcome`] (memory grows with the run).
+    pub keep_rows: bool,
+    /// Each state change on stderr as it happens.
+    pub print_events: bool,
+}
+
+/// [`execute`], keeping and saying what `out` asks for.
+pub fn execute_with(a: &Args, out: Keep) -> anyhow::Result<Outcome> {
     anyhow::ensure!(
         a.fits.is_none() || a.watch.is_none(),
         "--fits replays a recording and --watch follows a camera: give one of them"
     );
     let mut problems = Vec::new();
+    let mut paced = a.paced_hz;
     let (source, acquire, script, recorder, frames, lockstep) = if let Some(path) = &a.fits {
         let scene = Scene::load(&a.scene)?;
         let archive = Archive::open(path)?;
+        if archive.is_empty() {
+            let why = archive.problems().join("; ");
+            anyhow::bail!(
+                "{path}: no FITS frame to run over{}",
+                if why.is_empty() {
+                    String::new()
+                } else {
+                    format!(" ({why})")
+                }
+            );
+        }
         problems.extend(archive.problems().iter().cloned());
         let keys = archive
             .entries()
@@ -313,27 +360,38 @@ pub fn execute(a: &Args) -> anyhow::Result<Outcome> {
         };
         (source, acquire, script(a), rec, a.frames, false)
     } else {
+        anyhow::ensure!(
+            !(a.unpaced && a.paced_hz.is_some()),
+            "--unpaced and --paced-hz contradict each other: give one of them"
+        );
         let cl = build(a)?;
         let rec = recorder(a, Some(cl.sim.scene()))?;
         let acquire = cl.acq.config().clone();
         let script = cl.script.clone();
+        // A stage server moves on the wall clock: the camera keeps time
+        // with it unless told otherwise.
+        if a.paced_hz.is_none() && a.stage.is_some() && !a.unpaced {
+            paced = Some(1.0 / cl.sim.frame_period());
+        }
         let source = Source::Simulator(Box::new(cl.sim));
-        (source, acquire, script, rec, a.frames, a.paced_hz.is_none())
+        (source, acquire, script, rec, a.frames, paced.is_none())
     };
     let cfg = RuntimeConfig {
         frames,
-        paced_hz: a.paced_hz,
+        paced_hz: paced,
         lockstep,
         acquire,
         script,
         stage: StageLink::from_option(a.stage.as_deref(), a.stage_timeout_ms),
-        keep_rows: true,
+        keep_rows: out.keep_rows,
         telemetry: a
             .telemetry
             .as_ref()
             .map(TelemetryWriter::create)
             .transpose()?,
         recorder,
+        keep_timings: false,
+        print_events: out.print_events,
         ..RuntimeConfig::default()
     };
     let rt = tokio::runtime::Builder::new_multi_thread()
@@ -345,8 +403,8 @@ pub fn execute(a: &Args) -> anyhow::Result<Outcome> {
         let display = spawn_counting_display(&run);
         let control = run.control.clone();
         let interrupt = tokio::spawn(async move {
-            if tokio::signal::ctrl_c().await.is_ok() {
-                control.stop();
+            if let Some(name) = stop_signal().await {
+                control.stop_because(&format!("stopped by {name}"));
             }
         });
         let rep = run.finish().await;
@@ -358,7 +416,7 @@ pub fn execute(a: &Args) -> anyhow::Result<Outcome> {
     let unreadable = rep.problems.len() as u64;
     problems.extend(rep.problems.iter().cloned());
     let summary = RunSummary {
-        summary: summarize(&rep.rows, rep.frames_dropped() + unreadable),
+        summary: rep.summary.finish(rep.frames_dropped() + unreadable),
         problems,
         frames_produced: rep.produced + unreadable,
         frames_processed: rep.processed,
@@ -366,12 +424,34 @@ pub fn execute(a: &Args) -> anyhow::Result<Outcome> {
         telemetry_rows: rep.telemetry_rows,
         frames_late: rep.late_frames,
         stage_link_downs: rep.link_downs,
+        events: rep.events.clone(),
+        reason: rep
+            .reason
+            .clone()
+            .or_else(|| phase_reason(&rep.final_phase)),
     };
     Ok(Outcome {
-        reason: phase_reason(&rep.final_phase),
+        reason: rep
+            .reason
+            .clone()
+            .or_else(|| phase_reason(&rep.final_phase)),
         rows: rep.rows,
         summary,
     })
+}
+
+/// The first of SIGINT, SIGTERM and SIGHUP, by name (None if they cannot
+/// be caught).
+async fn stop_signal() -> Option<&'static str> {
+    use tokio::signal::unix::{SignalKind, signal};
+    let mut term = signal(SignalKind::terminate()).ok()?;
+    let mut hup = signal(SignalKind::hangup()).ok()?;
+    let mut int = signal(SignalKind::interrupt()).ok()?;
+    tokio::select! {
+        _ = term.recv() => Some("SIGTERM"),
+        _ = hup.recv() => Some("SIGHUP"),
+        _ = int.recv() => Some("SIGINT"),
+    }
 }
 
 fn phase_reason(p: &crate::core::acquire::Phase) -> Option<String> {
@@ -384,11 +464,34 @@ fn phase_reason(p: &crate::core::acquire::Phase) -> Option<String> {
 }
 
 pub fn run(a: &Args) -> anyhow::Result<()> {
-    let out = execute(a)?;
+    let out = execute_with(
+        a,
+        Keep {
+            keep_rows: false,
+            print_events: true,
+        },
+    )?;
     if a.json {
         println!("{}", serde_json::to_string(&out.summary)?);
     } else {
         print_summary(&out.summary, out.reason.as_deref());
+    }
+    let s = &out.summary;
+    let stopped = s.events.last().is_some_and(|e| e.to == "stopped");
+    if stopped || matches!(s.summary.final_state.as_str(), "safe" | "failed") {
+        return Err(crate::commands::Exit {
+            code: crate::commands::EXIT_SAFE_OR_FAILED,
+            reason: format!(
+                "the run ended {}: {}",
+                if stopped {
+                    "early"
+                } else {
+                    s.summary.final_state.as_str()
+                },
+                out.reason.as_deref().unwrap_or("no reason given")
+            ),
+        }
+        .into());
     }
     Ok(())
 }

@@ -11,3 +11,16 @@ pub mod report;
 pub mod run;
 pub mod simulate;
 pub mod stage_server;
+
+/// A run that ended but not as asked: its exit status and why. `main`
+/// prints the reason and exits with the code (other errors exit 1).
+#[derive(Debug, thiserror::Error)]
+#[error("{reason}")]
+pub struct Exit {
+    pub code: u8,
+    pub reason: String,
+}
+
+/// Exit status of a run that ended in the safe or failed state, or was
+/// stopped from outside (a signal, the operator lost).
+pub const EXIT_SAFE_OR_FAILED: u8 = 3;

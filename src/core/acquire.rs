@@ -54,6 +54,11 @@ impl std::str::FromStr for AutoSelect {
             let (x, y) = xy.split_once(',').ok_or_else(bad)?;
             let x: f64 = x.trim().parse().map_err(|_| bad())?;
             let y: f64 = y.trim().parse().map_err(|_| bad())?;
+            if !(x.is_finite() && y.is_finite()) {
+                return Err(format!(
+                    "bad selection '{s}': nearest:X,Y takes finite pixel coordinates"
+                ));
+            }
             return Ok(Self::Nearest(Point::new(x, y)));
         }
         Err(bad())
@@ -481,14 +486,7 @@ impl Acquisition {
                 p.max_sigma = (p.max_sigma - self.cfg.sigma_step).max(p.min_sigma)
             }
             Command::Select(k) => self.select_index(k, &mut fx),
-            Command::SelectAuto(rule) => {
-                if let Some(k) = self.resolve(rule) {
-                    self.select_index(k, &mut fx);
-                } else {
-                    // No candidates yet: pick on the next frame.
-                    self.pending_select = Some(rule);
-                }
-            }
+            Command::SelectAuto(rule) => self.auto_select(rule, &mut fx),
             Command::Confirm => match (&self.phase, &self.target) {
                 (Phase::TargetSelected, Some(_)) => {
                     self.confirmed = true;
@@ -621,11 +619,7 @@ impl Acquisition {
             }
         }
         if let Some(rule) = self.pending_select.take() {
-            if let Some(k) = self.resolve(rule) {
-                self.select_index(k, &mut fx);
-            } else {
-                self.pending_select = Some(rule);
-            }
+            self.auto_select(rule, &mut fx);
         }
 
         match self.phase.clone() {
@@ -685,6 +679,33 @@ impl Acquisition {
             self.phase,
             Phase::Identified | Phase::Aligning | Phase::Holding | Phase::Safe(_)
         )
+    }
+
+    /// Select by `rule`: at once where there are candidates, on the next
+    /// frame with candidates otherwise. A rule no candidate can satisfy
+    /// (an index beyond the list) fails the sequence with the reason: a
+    /// run without an operator must not wait for ever on a choice that
+    /// cannot be made.
+    fn auto_select(&mut self, rule: AutoSelect, fx: &mut Vec<Effect>) {
+        if self.candidates.is_empty() {
+            self.pending_select = Some(rule);
+            return;
+        }
+        match self.resolve(rule) {
+            Some(k) => self.select_index(k, fx),
+            None => {
+                let why = match rule {
+                    AutoSelect::Index(k) => format!(
+                        "automatic selection index:{k}: only {} candidates (0 to {})",
+                        self.candidates.len(),
+                        self.candidates.len() - 1
+                    ),
+                    _ => "automatic selection found no candidate".to_string(),
+                };
+                fx.push(Effect::Message(Level::Error, why.clone()));
+                self.phase = Phase::Failed(why);
+            }
+        }
     }
 
     fn resolve(&self, rule: AutoSelect) -> Option<usize> {

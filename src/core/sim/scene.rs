@@ -245,6 +245,12 @@ pub enum KeyValue {
 /// Names of the built-in presets.
 pub const PRESETS: [&str; 3] = ["single", "binary", "crossing"];
 
+/// The largest frame side the simulator takes, pixels.
+pub const MAX_FRAME_SIZE: usize = 1024;
+/// The largest phase-screen side, pixels (a 4096² screen is 256 MB of
+/// complex doubles while it is made).
+pub const MAX_SCREEN_SIZE: usize = 4096;
+
 impl Scene {
     /// A built-in scene by name.
     pub fn preset(name: &str) -> Option<Scene> {
@@ -357,10 +363,17 @@ impl Scene {
                 Err(invalid(field, "must be finite"))
             }
         }
-        if !self.size.is_power_of_two() || !(32..=4096).contains(&self.size) {
+        // The simulator renders every star with one FFT of the frame's size
+        // per frame and keeps whole screens in memory: above these sizes a
+        // frame takes seconds and a screen gigabytes, so they are refused
+        // rather than left to run with no end in sight.
+        if !self.size.is_power_of_two() || !(32..=MAX_FRAME_SIZE).contains(&self.size) {
             return Err(invalid(
                 "size",
-                format!("must be a power of two from 32 to 4096, got {}", self.size),
+                format!(
+                    "must be a power of two from 32 to {MAX_FRAME_SIZE}, got {}",
+                    self.size
+                ),
             ));
         }
         pos("sampling", self.sampling)?;
@@ -409,12 +422,12 @@ impl Scene {
         }
         if !t.screen_size.is_power_of_two()
             || (t.screen_size as f64) < self.pupil_diameter() + 2.0
-            || t.screen_size > 8192
+            || t.screen_size > MAX_SCREEN_SIZE
         {
             return Err(invalid(
                 "turbulence.screen_size",
                 format!(
-                    "must be a power of two larger than the pupil ({:.1} px) and at most 8192, got {}",
+                    "must be a power of two larger than the pupil ({:.1} px) and at most {MAX_SCREEN_SIZE}, got {}",
                     self.pupil_diameter(),
                     t.screen_size
                 ),
@@ -453,6 +466,17 @@ impl Scene {
                 "stage.travel_max",
                 "must be finite and above travel_min",
             ));
+        }
+        for (axis, v) in [("x", self.fiber_start.x), ("y", self.fiber_start.y)] {
+            if !(s.travel_min..=s.travel_max).contains(&v) {
+                return Err(invalid(
+                    "fiber_start",
+                    format!(
+                        "{axis} = {v} is outside the stage's travel {}..{}",
+                        s.travel_min, s.travel_max
+                    ),
+                ));
+            }
         }
         let d = &self.detector;
         if !d.bias.is_finite() {
