@@ -30,7 +30,7 @@ fn rt() -> tokio::runtime::Runtime {
 fn client_clock() -> ServerConfig {
     ServerConfig {
         clock: Clock::Client,
-        watchdog: Duration::from_millis(100),
+        watchdog: Duration::from_millis(250),
         ..ServerConfig::default()
     }
 }
@@ -121,32 +121,36 @@ fn truncated_lines_are_refused_both_mid_stream_and_at_the_end() {
 }
 
 #[test]
-fn huge_lines_are_skipped_with_an_error_and_the_next_line_is_served() {
+fn huge_lines_are_refused_and_the_connection_closed() {
     rt().block_on(async {
-        let s = ServerHandle::bind("127.0.0.1:0", client_clock())
-            .await
-            .unwrap();
+        let cfg = client_clock();
+        let max = cfg.max_line;
+        let s = ServerHandle::bind("127.0.0.1:0", cfg).await.unwrap();
         let mut c = Raw::connect(s.addr()).await;
-        // 1 MiB on one line, a valid JSON prefix included.
+        // One byte over the limit on one line, a valid JSON prefix
+        // included (all of it is read: no reset before the reply).
         let mut huge = b"{\"op\":\"move\",\"x\":\"".to_vec();
-        huge.extend(std::iter::repeat_n(b'9', 1 << 20));
-        huge.extend_from_slice(b"\"}\n{\"op\":\"status\"}\n");
+        huge.extend(std::iter::repeat_n(b'9', max + 1 - huge.len()));
         let r = c.send(&huge).await;
         match &r {
             Reply::Error { kind, detail } => {
                 assert_eq!(*kind, ErrorKind::TooLong);
-                assert!(detail.contains("65536"), "{detail}");
+                assert!(detail.contains(&max.to_string()), "{detail}");
             }
             _ => panic!("{r:?}"),
         }
-        let r = c.reply().await;
-        assert!(matches!(r, Reply::Status { clients: 1, .. }), "{r:?}");
-        // Exactly 64 KiB is still a line (refused as JSON, not as size).
-        let mut edge = vec![b' '; 65536 - 2];
+        let mut line = String::new();
+        assert_eq!(c.rd.read_line(&mut line).await.unwrap_or(0), 0, "closed");
+        // The next connection is served.
+        let mut d = Raw::connect(s.addr()).await;
+        let r = d.send(b"{\"op\":\"status\"}\n").await;
+        assert!(matches!(r, Reply::Status { clients: 2, .. }), "{r:?}");
+        // Exactly the limit is still a line (refused as JSON, not as size).
+        let mut edge = vec![b' '; max - 2];
         edge.insert(0, b'[');
         edge.push(b']');
         edge.push(b'\n');
-        let r = c.send(&edge).await;
+        let r = d.send(&edge).await;
         assert_eq!(kind(&r), Some(ErrorKind::Malformed), "{r:?}");
         s.kill().await;
     });
@@ -159,6 +163,8 @@ fn unknown_and_invalid_commands_get_errors_naming_what_was_expected() {
             .await
             .unwrap();
         let mut c = Raw::connect(s.addr()).await;
+        let r = c.send(b"{\"op\":\"hello\"}\n").await;
+        assert!(matches!(r, Reply::Hello { .. }), "{r:?}");
         let r = c.send(b"{\"op\":\"teleport\",\"x\":1}\n").await;
         match &r {
             Reply::Error { kind, detail } => {
@@ -207,6 +213,8 @@ fn watchdog_stops_the_stage_when_lines_stop_and_not_before() {
         };
         let s = ServerHandle::bind("127.0.0.1:0", cfg).await.unwrap();
         let mut c = Raw::connect(s.addr()).await;
+        let r = c.send(b"{\"op\":\"hello\"}\n").await;
+        assert!(matches!(r, Reply::Hello { .. }), "{r:?}");
         let r = c.send(b"{\"op\":\"velocity\",\"vx\":1.0,\"vy\":0.5}\n").await;
         assert!(matches!(r, Reply::Velocity { .. }));
         // Heartbeats every 20 ms for 3 watchdog periods: still moving.
@@ -228,6 +236,14 @@ fn watchdog_stops_the_stage_when_lines_stop_and_not_before() {
             }
         }
         assert!(stopped, "the watchdog never fired");
+        // The silent controller's connection is closed; anyone may read
+        // the status.
+        let mut line = String::new();
+        while c.rd.read_line(&mut line).await.unwrap_or(0) > 0 {
+            assert!(line.contains("timeout"), "{line}");
+            line.clear();
+        }
+        let mut c = Raw::connect(s.addr()).await;
         let r = c.send(b"{\"op\":\"status\"}\n").await;
         assert!(
             matches!(r, Reply::Status { watchdog_tripped: true, vx, vy, .. } if vx == 0.0 && vy == 0.0),

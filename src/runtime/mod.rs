@@ -53,6 +53,7 @@ pub mod bench;
 pub mod protocol;
 pub mod server;
 pub mod stage;
+pub mod state_file;
 
 use crate::core::acquire::{
     AcquireConfig, AcquireError, Acquisition, Command, Effect, Level, Phase, Snapshot,

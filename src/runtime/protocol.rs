@@ -27,7 +27,7 @@
 //!
 //! Replies (`reply` names the reply):
 //!
-//! - `{"reply":"hello","server":"smfcouple-stage","protocol":1,"travel_min":0.0,"travel_max":255.0,"max_speed":200.0,"x":110.0,"y":140.0}`
+//! - `{"reply":"hello","server":"smfcouple-stage","protocol":2,"travel_min":0.0,"travel_max":255.0,"max_speed":200.0,"x":110.0,"y":140.0}`
 //! - `{"reply":"velocity","vx":12.5,"vy":-3.0}`
 //! - `{"reply":"moving","x":120.0,"y":131.5}`
 //! - `{"reply":"stopped","x":110.2,"y":139.9}`
@@ -38,20 +38,35 @@
 //!
 //! Error kinds: `malformed` (not a JSON object with a string `op`, or a
 //! line cut short by the end of the connection), `too_long` (a line over
-//! [`MAX_LINE`] bytes; it is skipped up to its newline), `unknown_op`,
-//! `invalid` (a known request with missing, extra or non-finite fields),
-//! `out_of_travel` (a move target outside the travel range). An error never
-//! closes the connection; the server goes on with the next line.
+//! the server's line limit; the connection is closed), `unknown_op`,
+//! `invalid` (a known request with missing, extra or non-finite fields, or
+//! a frame time `t` that is not acceptable on the client clock: not finite,
+//! going back, or stepping further than the server's maximum step),
+//! `out_of_travel` (a move target outside the travel range), `busy`
+//! (another client controls the stage), `not_controller` (a motion request
+//! before `hello`), `timeout` (no complete line within the heartbeat
+//! timeout; the connection is closed). Other errors leave the connection
+//! open; the server goes on with the next line.
 //!
-//! Safety on the server side: a command watchdog stops the stage when no
-//! line (any request counts as a heartbeat) has arrived for `watchdog_s`,
-//! and the stage stops when its client disconnects.
+//! One client controls the stage at a time: the one whose `hello` was
+//! answered with `hello`. While it is connected, a `hello` from anyone else
+//! is answered at once with `busy`, and that connection is served read-only
+//! (`status`, `heartbeat`, and `position` without advancing the stage).
+//! Motion requests (`velocity`, `move`, `stop`, `position` with `t` on the
+//! client clock) come only from the controller.
+//!
+//! Safety on the server side: every connection must send a complete line
+//! within the heartbeat timeout (`watchdog_s`) or it is closed; when the
+//! controller falls silent that long the watchdog stops the stage (motion
+//! is integrated only up to the last line plus `watchdog_s`, however late
+//! the server itself notices) and its connection is closed. The stage also
+//! stops when its controller disconnects.
 
 use serde::{Deserialize, Serialize};
 use tokio::io::{AsyncBufRead, AsyncBufReadExt};
 
-/// Protocol version sent in `hello`.
-pub const PROTOCOL: u32 = 1;
+/// Protocol version sent in `hello` (2: one controller, `hello` first).
+pub const PROTOCOL: u32 = 2;
 
 /// The longest line either side accepts, bytes (newline excluded).
 pub const MAX_LINE: usize = 64 * 1024;
@@ -101,6 +116,9 @@ pub enum ErrorKind {
     UnknownOp,
     Invalid,
     OutOfTravel,
+    Busy,
+    NotController,
+    Timeout,
 }
 
 /// A server reply.
@@ -228,7 +246,8 @@ impl Request {
 pub enum LineRead {
     /// A whole line is in the buffer (newline removed).
     Line,
-    /// The line was longer than the limit; it was skipped to its newline.
+    /// The line is longer than the limit: reading stopped there, the rest
+    /// of it is left unread (the caller closes the connection).
     TooLong,
     /// The connection ended before any byte of a new line.
     Eof,
@@ -237,48 +256,40 @@ pub enum LineRead {
 }
 
 /// Read one line into `buf` (cleared first), never holding more than `max`
-/// bytes: a longer line is consumed and dropped, so a hostile peer cannot
-/// make either side allocate without bound.
+/// bytes: reading stops as soon as a line outgrows the limit, so a hostile
+/// peer cannot make either side allocate without bound.
 pub async fn read_line_bounded<R: AsyncBufRead + Unpin>(
     r: &mut R,
     buf: &mut Vec<u8>,
     max: usize,
 ) -> std::io::Result<LineRead> {
     buf.clear();
-    let mut overflow = false;
-    let mut seen_any = false;
     loop {
         let avail = r.fill_buf().await?;
         if avail.is_empty() {
-            return Ok(match (overflow, seen_any) {
-                (true, _) => LineRead::TooLong,
-                (false, false) => LineRead::Eof,
-                (false, true) => LineRead::Truncated,
+            return Ok(if buf.is_empty() {
+                LineRead::Eof
+            } else {
+                LineRead::Truncated
             });
         }
-        seen_any = true;
         let (chunk, done) = match avail.iter().position(|&b| b == b'\n') {
             Some(i) => (i, true),
             None => (avail.len(), false),
         };
-        if !overflow {
-            if buf.len() + chunk > max {
-                overflow = true;
-                buf.clear();
-            } else {
-                buf.extend_from_slice(&avail[..chunk]);
-            }
+        // A trailing '\r' does not count towards the limit.
+        let cr = usize::from(done && chunk > 0 && avail[chunk - 1] == b'\r');
+        if buf.len() + chunk - cr > max {
+            buf.clear();
+            return Ok(LineRead::TooLong);
         }
+        buf.extend_from_slice(&avail[..chunk]);
         r.consume(if done { chunk + 1 } else { chunk });
         if done {
-            if buf.last() == Some(&b'\r') && !overflow {
+            if buf.last() == Some(&b'\r') {
                 buf.pop();
             }
-            return Ok(if overflow {
-                LineRead::TooLong
-            } else {
-                LineRead::Line
-            });
+            return Ok(LineRead::Line);
         }
     }
 }
@@ -359,29 +370,42 @@ mod tests {
     }
 
     #[tokio::test]
-    async fn bounded_lines_skip_oversized_input() {
-        let mut data = Vec::new();
-        data.extend_from_slice(b"short\n");
-        data.extend(std::iter::repeat_n(b'a', 100));
-        data.extend_from_slice(b"\nnext\r\ntail");
-        let mut r = tokio::io::BufReader::with_capacity(16, &data[..]);
-        let mut buf = Vec::new();
-        let mut got = Vec::new();
-        loop {
-            let k = read_line_bounded(&mut r, &mut buf, 50).await.unwrap();
-            got.push((k, String::from_utf8_lossy(&buf).to_string()));
-            if matches!(k, LineRead::Eof | LineRead::Truncated) {
-                break;
+    async fn bounded_lines_stop_at_the_limit() {
+        let read_all = |data: Vec<u8>| async move {
+            let mut r = tokio::io::BufReader::with_capacity(16, &data[..]);
+            let mut buf = Vec::new();
+            let mut got = Vec::new();
+            loop {
+                let k = read_line_bounded(&mut r, &mut buf, 50).await.unwrap();
+                got.push((k, String::from_utf8_lossy(&buf).to_string()));
+                if k != LineRead::Line {
+                    break;
+                }
             }
-        }
+            got
+        };
+        let mut data = b"short\nnext\r\n".to_vec();
+        data.extend(std::iter::repeat_n(b'a', 50));
+        data.extend_from_slice(b"\r\ntail");
         assert_eq!(
-            got,
+            read_all(data).await,
             vec![
                 (LineRead::Line, "short".into()),
-                (LineRead::TooLong, String::new()),
                 (LineRead::Line, "next".into()),
+                (LineRead::Line, "a".repeat(50)),
                 (LineRead::Truncated, "tail".into()),
             ]
+        );
+        // 51 bytes: refused without reading on to the newline.
+        let mut data = std::iter::repeat_n(b'a', 51).collect::<Vec<u8>>();
+        data.extend_from_slice(b"\nnext\n");
+        assert_eq!(
+            read_all(data).await,
+            vec![(LineRead::TooLong, String::new())]
+        );
+        assert_eq!(
+            read_all(Vec::new()).await,
+            vec![(LineRead::Eof, String::new())]
         );
     }
 }

@@ -1,26 +1,46 @@
 //! The stage server: the simulated fiber stage as its own process, speaking
 //! the JSON-lines protocol of [`super::protocol`].
 //!
-//! One client is served at a time; the next one is accepted when it
-//! disconnects (the stage has one controller). Safety lives here as well as
-//! in the client: move targets outside the travel range are refused, the
-//! stage model never leaves it, a command watchdog stops the stage when no
-//! line has arrived for the watchdog time, and the stage stops when its
-//! client goes away. Malformed, oversized, truncated and unknown lines get
-//! an error reply and the connection goes on; nothing a client sends can
-//! panic the server.
+//! Every connection is served by its own task; one of them controls the
+//! stage (the first whose `hello` was answered), the others are told
+//! `busy` and may only read. Nothing a client does can hold another up for
+//! longer than the heartbeat timeout (`watchdog`): a connection without a
+//! complete line for that long is closed (the controller's stage stopped
+//! first), as is one that does not read its replies; a line over
+//! `max_line` is refused and the connection closed without reading on; at
+//! most `max_conns` connections are open, a new one closing the oldest
+//! idle one.
+//!
+//! Safety lives here as well as in the client: move targets outside the
+//! travel range are refused, the stage model never leaves it, the watchdog
+//! stops the stage when the controller falls silent — integrating motion
+//! only up to its last line plus the timeout, so a server that notices
+//! late (frozen, starved of the CPU) never applies older motion — and the
+//! stage stops when its controller goes away. Client frame times are
+//! checked. Nothing a client sends can panic the server.
+//!
+//! [`ServerStage`] is the plain core, with every time passed in; the
+//! network part around it only reads the clock.
 
-use super::protocol::{ErrorKind, LineRead, MAX_LINE, PROTOCOL, Reply, Request, read_line_bounded};
+use super::protocol::{ErrorKind, LineRead, PROTOCOL, Reply, Request, read_line_bounded};
 use super::stage::guard_velocity;
+use super::state_file::{self, SavedStage};
 use crate::core::frame::Point;
 use crate::core::sim::stage::{StageModel, StageParams, clip_norm};
+use std::collections::VecDeque;
 use std::net::SocketAddr;
+use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::{Duration, Instant};
 use tokio::io::{AsyncWriteExt, BufReader};
 use tokio::net::{TcpListener, TcpStream};
-use tokio::task::JoinHandle;
+use tokio::sync::Notify;
+use tokio::task::{JoinHandle, JoinSet};
+
+/// Longest request line the server reads by default, bytes: requests are
+/// well under 200.
+pub const MAX_REQUEST_LINE: usize = 4096;
 
 /// Which clock moves the simulated stage.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, clap::ValueEnum)]
@@ -42,10 +62,20 @@ pub struct ServerConfig {
     /// controller restarts).
     pub start: Point,
     pub clock: Clock,
-    /// Stop the stage when no line arrived for this long.
+    /// The heartbeat timeout: the watchdog stops the stage when the
+    /// controller sent no line for this long, and any connection without a
+    /// complete line for this long is closed.
     pub watchdog: Duration,
-    /// Longest accepted line, bytes.
+    /// Longest accepted line, bytes (a longer one closes the connection).
     pub max_line: usize,
+    /// Connections open at once; a new one beyond it closes the oldest
+    /// idle one.
+    pub max_conns: usize,
+    /// Largest step between two frame times of one client (client clock),
+    /// seconds.
+    pub max_client_step: f64,
+    /// Keep the stage state here (see [`super::state_file`]).
+    pub state: Option<PathBuf>,
 }
 
 impl Default for ServerConfig {
@@ -55,34 +85,66 @@ impl Default for ServerConfig {
             start: Point::new(110.0, 140.0),
             clock: Clock::Wall,
             watchdog: Duration::from_millis(250),
-            max_line: MAX_LINE,
+            max_line: MAX_REQUEST_LINE,
+            max_conns: 16,
+            max_client_step: 1.0,
+            state: None,
         }
     }
 }
 
+/// Largest frame time accepted from a client, seconds (in magnitude): far
+/// beyond any run, small enough that a frame period still adds up.
+pub const MAX_CLIENT_TIME: f64 = 1e9;
+
 /// The stage as the server drives it: the shared [`StageModel`] plus an
-/// optional move target and its own time. Plain and synchronous, so the
-/// property tests drive it directly.
+/// optional move target, its own time and the watchdog. Plain and
+/// synchronous, with every time given explicitly (`now`: seconds of the
+/// server's clock), so tests drive it as the server would, frozen
+/// stretches included, without sleeping.
 #[derive(Clone, Debug)]
 pub struct ServerStage {
     model: StageModel,
     goal: Option<Point>,
     t: f64,
+    clock: Clock,
     watchdog_s: f64,
     watchdog_tripped: bool,
+    /// Server time of the controller's last line.
+    last_heard: f64,
+    /// The controller's last frame time (client clock), `None` at the start
+    /// of a session.
+    client_t: Option<f64>,
+    max_step: f64,
     clients: u64,
 }
 
 impl ServerStage {
+    /// A stage on the client clock (see [`ServerStage::with_clock`]).
     pub fn new(params: StageParams, start: Point, watchdog_s: f64) -> Self {
         Self {
             model: StageModel::new(params, start),
             goal: None,
             t: 0.0,
+            clock: Clock::Client,
             watchdog_s,
             watchdog_tripped: false,
+            last_heard: 0.0,
+            client_t: None,
+            max_step: 1.0,
             clients: 0,
         }
+    }
+
+    pub fn with_clock(mut self, clock: Clock) -> Self {
+        self.clock = clock;
+        self
+    }
+
+    /// Largest step between two frame times of one client, seconds.
+    pub fn with_max_step(mut self, max_step: f64) -> Self {
+        self.max_step = max_step;
+        self
     }
 
     pub fn position(&self) -> Point {
@@ -147,6 +209,113 @@ impl ServerStage {
         self.clients += 1;
     }
 
+    /// A new controller took the stage at `now`: the stage is stopped, its
+    /// frame times start afresh.
+    pub fn begin_session(&mut self, now: f64) {
+        self.stop();
+        self.client_t = None;
+        self.last_heard = now;
+    }
+
+    /// The controller's line arrived at `now`.
+    pub fn heard(&mut self, now: f64) {
+        self.last_heard = now;
+    }
+
+    /// Seconds since the controller's last line.
+    pub fn silent_for(&self, now: f64) -> f64 {
+        now - self.last_heard
+    }
+
+    /// Bring the stage up to `now` and apply the watchdog; returns whether
+    /// it fired now. On the wall clock motion is integrated at most up to
+    /// the last line plus the watchdog time: a server that notices late (it
+    /// was frozen, or starved of the CPU) never applies motion older than
+    /// that.
+    pub fn tick(&mut self, now: f64) -> bool {
+        let deadline = self.last_heard + self.watchdog_s;
+        let silent = now > deadline;
+        if self.clock == Clock::Wall {
+            self.advance_to(if silent { deadline } else { now });
+        }
+        let fire = silent && self.moving();
+        if fire {
+            self.trip_watchdog();
+        }
+        if self.clock == Clock::Wall {
+            // Stopped: the rest of the time passes without motion.
+            self.advance_to(now);
+        }
+        fire
+    }
+
+    /// One line of the controller at server time `now`: the watchdog
+    /// first (a line after a silence longer than the watchdog time finds
+    /// the stage stopped, and is refused), then the request.
+    pub fn line(&mut self, req: &Request, now: f64) -> Reply {
+        let fired = self.tick(now);
+        if self.silent_for(now) > self.watchdog_s {
+            return Reply::error(
+                ErrorKind::Timeout,
+                format!(
+                    "no line for {:.3} s, more than the {} s heartbeat timeout: stage {}, control released",
+                    self.silent_for(now),
+                    self.watchdog_s,
+                    if fired { "stopped" } else { "idle" }
+                ),
+            );
+        }
+        self.heard(now);
+        let wall = (self.clock == Clock::Wall).then_some(now);
+        self.handle(req, wall)
+    }
+
+    /// A frame time from the controller (client clock): finite, not going
+    /// back, and at most `max_step` after the previous one. The first of a
+    /// session re-bases the model's time when it is out of step (a new
+    /// client starts fresh; the stage is stopped at the start of a session,
+    /// so no motion is skipped or invented).
+    fn client_time(&mut self, t: f64) -> Result<(), Reply> {
+        let bad = |expected: String| {
+            Reply::error(
+                ErrorKind::Invalid,
+                format!("field 't' is {t}: expected {expected}; stage stopped"),
+            )
+        };
+        let res = if !(t.is_finite() && t.abs() <= MAX_CLIENT_TIME) {
+            Err(bad(format!(
+                "a frame time in seconds within ±{MAX_CLIENT_TIME:e}"
+            )))
+        } else {
+            match self.client_t {
+                Some(t0) if t < t0 => Err(bad(format!(
+                    "at least the previous frame time {t0} (frame times of one client never go back)"
+                ))),
+                Some(t0) if t - t0 > self.max_step => Err(bad(format!(
+                    "at most {} s after the previous frame time {t0}",
+                    self.max_step
+                ))),
+                Some(_) => Ok(()),
+                None => {
+                    if !(t >= self.t && t - self.t <= self.max_step) {
+                        self.t = t;
+                    }
+                    Ok(())
+                }
+            }
+        };
+        match res {
+            Ok(()) => {
+                self.client_t = Some(t);
+                Ok(())
+            }
+            Err(r) => {
+                self.stop();
+                Err(r)
+            }
+        }
+    }
+
     /// Answer one request. `clock_t` is the wall time when the server runs
     /// on the wall clock (None on the client clock).
     pub fn handle(&mut self, req: &Request, clock_t: Option<f64>) -> Reply {
@@ -199,6 +368,9 @@ impl ServerStage {
                 if clock_t.is_none()
                     && let Some(t) = t
                 {
+                    if let Err(r) = self.client_time(*t) {
+                        return r;
+                    }
                     self.advance_to(*t);
                 }
                 let (p, v) = (self.model.position(), self.model.velocity());
@@ -228,36 +400,112 @@ impl ServerStage {
     }
 }
 
-struct Shared {
-    cfg: ServerConfig,
-    stage: Mutex<ServerStage>,
-    last_heard: Mutex<Instant>,
-    frozen: AtomicBool,
-    connected: AtomicBool,
-    epoch: Instant,
-    lines: AtomicU64,
+/// The controller: which connection, from where, since when.
+#[derive(Clone, Debug)]
+struct Controller {
+    id: u64,
+    peer: SocketAddr,
+    since: Instant,
 }
 
+/// One open connection, for the cap.
+struct Open {
+    id: u64,
+    /// It has sent a complete line (idle ones are closed first when full).
+    spoke: bool,
+    kick: Arc<Notify>,
+}
+
+struct State {
+    stage: ServerStage,
+    controller: Option<Controller>,
+    open: VecDeque<Open>,
+}
+
+/// When the state file was last written and with what.
+#[derive(Default)]
+struct Saved {
+    at: Option<Instant>,
+    last: Option<(Point, bool)>,
+    failing: bool,
+}
+
+struct Shared {
+    cfg: ServerConfig,
+    state: Mutex<State>,
+    saved: Mutex<Saved>,
+    frozen: AtomicBool,
+    epoch: Instant,
+    lines: AtomicU64,
+    next_id: AtomicU64,
+}
+
+/// Write the state file at most this often while the stage moves, seconds.
+const SAVE_PERIOD: Duration = Duration::from_millis(500);
+
 impl Shared {
-    fn stage(&self) -> MutexGuard<'_, ServerStage> {
+    fn lock(&self) -> MutexGuard<'_, State> {
         // A poisoned lock only means a panic elsewhere; the stage state is
         // still the last consistent one.
-        self.stage.lock().unwrap_or_else(|e| e.into_inner())
+        self.state.lock().unwrap_or_else(|e| e.into_inner())
     }
 
-    fn wall_t(&self) -> Option<f64> {
-        (self.cfg.clock == Clock::Wall).then(|| self.epoch.elapsed().as_secs_f64())
+    /// Seconds of the server's clock.
+    fn now(&self) -> f64 {
+        self.epoch.elapsed().as_secs_f64()
     }
 
-    fn heard(&self) {
-        *self.last_heard.lock().unwrap_or_else(|e| e.into_inner()) = Instant::now();
+    /// Release control held by connection `id` (stopping the stage).
+    fn release(&self, st: &mut State, id: u64) -> bool {
+        if st.controller.as_ref().is_some_and(|c| c.id == id) {
+            st.controller = None;
+            st.stage.stop();
+            true
+        } else {
+            false
+        }
     }
 
-    fn silent_for(&self) -> Duration {
-        self.last_heard
-            .lock()
-            .unwrap_or_else(|e| e.into_inner())
-            .elapsed()
+    /// Write the state file when due: on every stop, at most every
+    /// [`SAVE_PERIOD`] while moving, and always when `force`d.
+    fn persist(&self, force: bool) {
+        let Some(path) = self.cfg.state.as_deref() else {
+            return;
+        };
+        let (p, moving, params) = {
+            let st = self.lock();
+            (
+                st.stage.position(),
+                st.stage.moving(),
+                st.stage.params().clone(),
+            )
+        };
+        let mut sv = self.saved.lock().unwrap_or_else(|e| e.into_inner());
+        let due = force
+            || match sv.last {
+                None => true,
+                Some((q, was_moving)) => {
+                    (q != p && !moving)
+                        || (was_moving && !moving)
+                        || (moving && sv.at.is_none_or(|at| at.elapsed() >= SAVE_PERIOD))
+                }
+            };
+        if !due {
+            return;
+        }
+        match state_file::save(path, &SavedStage::new(p, &params)) {
+            Ok(()) => {
+                sv.failing = false;
+                sv.last = Some((p, moving));
+                sv.at = Some(Instant::now());
+            }
+            Err(e) => {
+                if !sv.failing {
+                    tracing::warn!("stage server: {e}");
+                }
+                sv.failing = true;
+            }
+        }
     }
 }
 
@@ -281,19 +529,23 @@ impl ServerHandle {
         let addr = listener
             .local_addr()
             .unwrap_or_else(|_| SocketAddr::from(([127, 0, 0, 1], 0)));
+        let stage = ServerStage::new(cfg.stage.clone(), cfg.start, cfg.watchdog.as_secs_f64())
+            .with_clock(cfg.clock)
+            .with_max_step(cfg.max_client_step);
         let shared = Arc::new(Shared {
-            stage: Mutex::new(ServerStage::new(
-                cfg.stage.clone(),
-                cfg.start,
-                cfg.watchdog.as_secs_f64(),
-            )),
+            state: Mutex::new(State {
+                stage,
+                controller: None,
+                open: VecDeque::new(),
+            }),
             cfg,
-            last_heard: Mutex::new(Instant::now()),
+            saved: Mutex::new(Saved::default()),
             frozen: AtomicBool::new(false),
-            connected: AtomicBool::new(false),
             epoch: Instant::now(),
             lines: AtomicU64::new(0),
+            next_id: AtomicU64::new(1),
         });
+        shared.persist(true);
         let s = shared.clone();
         let task = tokio::spawn(async move {
             tokio::select! {
@@ -310,17 +562,27 @@ impl ServerHandle {
 
     /// The stage's current position.
     pub fn position(&self) -> Point {
-        self.shared.stage().position()
+        self.shared.lock().stage.position()
     }
 
     /// A copy of the stage state.
     pub fn stage(&self) -> ServerStage {
-        self.shared.stage().clone()
+        self.shared.lock().stage.clone()
     }
 
     /// Lines received so far, over all clients.
     pub fn lines(&self) -> u64 {
         self.shared.lines.load(Ordering::Relaxed)
+    }
+
+    /// Connections open now.
+    pub fn connections(&self) -> usize {
+        self.shared.lock().open.len()
+    }
+
+    /// Whether a client controls the stage now.
+    pub fn controlled(&self) -> bool {
+        self.shared.lock().controller.is_some()
     }
 
     /// Stop answering (the socket stays open) or start again: a hung
@@ -329,41 +591,91 @@ impl ServerHandle {
         self.shared.frozen.store(frozen, Ordering::SeqCst);
     }
 
-    /// Kill the server at once (its connection is dropped); returns where
-    /// the stage was left.
+    /// Kill the server at once (its connections are dropped, the state
+    /// file is not written); returns where the stage was left.
     pub async fn kill(self) -> Point {
         self.task.abort();
         let _ = self.task.await;
-        self.shared.stage().position()
+        self.shared.lock().stage.position()
+    }
+
+    /// End the server in order: connections dropped, the stage stopped,
+    /// the state file written; returns where the stage was left.
+    pub async fn shutdown(self) -> Point {
+        self.task.abort();
+        let _ = self.task.await;
+        let p = {
+            let mut st = self.shared.lock();
+            st.stage.stop();
+            st.stage.position()
+        };
+        self.shared.persist(true);
+        p
     }
 
     /// Wait until the server ends (it only ends when killed or on a fatal
     /// listener error).
-    pub async fn wait(self) {
-        let _ = self.task.await;
+    pub async fn wait(&mut self) {
+        let _ = (&mut self.task).await;
     }
 }
 
 async fn accept_loop(listener: TcpListener, s: Arc<Shared>) {
+    // Connection tasks live in the set: ending the server ends them all.
+    let mut conns = JoinSet::new();
     loop {
-        let sock = match listener.accept().await {
-            Ok((sock, _)) => sock,
+        let (sock, peer) = match listener.accept().await {
+            Ok(x) => x,
             Err(e) => {
                 tracing::warn!("stage server: accept failed: {e}");
                 tokio::time::sleep(Duration::from_millis(10)).await;
                 continue;
             }
         };
+        while conns.try_join_next().is_some() {}
         let _ = sock.set_nodelay(true);
-        s.heard();
-        s.stage().client_connected();
-        s.connected.store(true, Ordering::SeqCst);
-        if let Err(e) = serve_conn(sock, &s).await {
-            tracing::info!("stage server: client connection ended: {e}");
+        let id = s.next_id.fetch_add(1, Ordering::Relaxed);
+        let kick = Arc::new(Notify::new());
+        {
+            let mut st = s.lock();
+            st.stage.client_connected();
+            // Full: the oldest connection that has not spoken goes, else the
+            // oldest that does not control the stage.
+            if st.open.len() >= s.cfg.max_conns.max(1) {
+                let ctl = st.controller.as_ref().map(|c| c.id);
+                let victim = st
+                    .open
+                    .iter()
+                    .position(|o| !o.spoke && Some(o.id) != ctl)
+                    .or_else(|| st.open.iter().position(|o| Some(o.id) != ctl));
+                if let Some(o) = victim.and_then(|k| st.open.remove(k)) {
+                    o.kick.notify_one();
+                }
+            }
+            st.open.push_back(Open {
+                id,
+                spoke: false,
+                kick: kick.clone(),
+            });
         }
-        s.connected.store(false, Ordering::SeqCst);
-        // No controller, no motion.
-        s.stage().stop();
+        tracing::info!("stage server: connection {id} from {peer}");
+        let s2 = s.clone();
+        conns.spawn(async move {
+            let why = serve_conn(sock, peer, id, &kick, &s2).await;
+            let released = {
+                let mut st = s2.lock();
+                st.open.retain(|o| o.id != id);
+                s2.release(&mut st, id)
+            };
+            if released {
+                tracing::info!(
+                    "stage server: controller {peer} (connection {id}) gone: {why}; stage stopped"
+                );
+                s2.persist(false);
+            } else {
+                tracing::info!("stage server: connection {id} from {peer} closed: {why}");
+            }
+        });
     }
 }
 
@@ -373,37 +685,189 @@ async fn wait_unfrozen(s: &Shared) {
     }
 }
 
-async fn serve_conn(sock: TcpStream, s: &Shared) -> std::io::Result<()> {
+/// Which requests a connection that does not control the stage may make.
+fn read_only(req: &Request, clock: Clock) -> bool {
+    match req {
+        Request::Status {} | Request::Heartbeat {} => true,
+        Request::Position { t } => t.is_none() || clock == Clock::Wall,
+        _ => false,
+    }
+}
+
+/// Answer one complete line of connection `id`; `Err` carries the reply
+/// after which the connection is closed.
+fn answer(s: &Shared, id: u64, peer: SocketAddr, line: &[u8]) -> Result<Reply, Reply> {
+    let now = s.now();
+    let mut st = s.lock();
+    if let Some(o) = st.open.iter_mut().find(|o| o.id == id) {
+        o.spoke = true;
+    }
+    let req = match Request::parse(line) {
+        Ok(r) => r,
+        Err(r) => {
+            tracing::warn!("stage server: connection {id}: refused a bad line: {r:?}");
+            return Ok(r);
+        }
+    };
+    let ctl = st.controller.clone();
+    match ctl {
+        Some(c) if c.id == id => {
+            let r = st.stage.line(&req, now);
+            if let Reply::Error {
+                kind: ErrorKind::Timeout,
+                ..
+            } = r
+            {
+                s.release(&mut st, id);
+                tracing::warn!("stage server: controller {peer} was silent: stage stopped");
+                return Err(r);
+            }
+            if let Reply::Error { kind, detail } = &r {
+                tracing::warn!("stage server: refused from the controller ({kind:?}): {detail}");
+            }
+            Ok(r)
+        }
+        None if matches!(req, Request::Hello { .. }) => {
+            st.stage.begin_session(now);
+            st.controller = Some(Controller {
+                id,
+                peer,
+                since: Instant::now(),
+            });
+            if let Request::Hello { client } = &req {
+                tracing::info!(
+                    "stage server: {peer} (connection {id}, client '{client}') controls the stage"
+                );
+            }
+            Ok(st.stage.line(&req, now))
+        }
+        _ if read_only(&req, s.cfg.clock) => {
+            st.stage.tick(now);
+            let wall = (s.cfg.clock == Clock::Wall).then_some(now);
+            Ok(st.stage.handle(&req, wall))
+        }
+        Some(c) => {
+            let r = Reply::error(
+                ErrorKind::Busy,
+                format!(
+                    "the stage is controlled by another client ({}, for {:.1} s); this connection is read-only (status, heartbeat, position)",
+                    c.peer,
+                    c.since.elapsed().as_secs_f64()
+                ),
+            );
+            tracing::warn!("stage server: connection {id} from {peer} refused: busy");
+            Ok(r)
+        }
+        None => {
+            tracing::warn!(
+                "stage server: connection {id} from {peer}: motion before hello refused"
+            );
+            Ok(Reply::error(
+                ErrorKind::NotController,
+                "send hello first: only the client that said hello may move the stage",
+            ))
+        }
+    }
+}
+
+/// Write one reply; a client that does not read it within `timeout` is
+/// given up on.
+async fn send(
+    wr: &mut tokio::net::tcp::OwnedWriteHalf,
+    r: Reply,
+    timeout: Duration,
+) -> Result<std::io::Result<()>, tokio::time::error::Elapsed> {
+    tokio::time::timeout(timeout, wr.write_all(r.to_line().as_bytes())).await
+}
+
+/// Serve one connection until it ends; returns why it ended.
+async fn serve_conn(
+    sock: TcpStream,
+    peer: SocketAddr,
+    id: u64,
+    kick: &Notify,
+    s: &Shared,
+) -> String {
     let (rd, mut wr) = sock.into_split();
-    let mut rd = BufReader::new(rd);
+    let mut rd = BufReader::with_capacity(4096, rd);
     let mut buf = Vec::with_capacity(256);
+    let timeout = s.cfg.watchdog;
+    let max = s.cfg.max_line;
     loop {
         wait_unfrozen(s).await;
-        let read = read_line_bounded(&mut rd, &mut buf, s.cfg.max_line).await?;
+        let read = tokio::select! {
+            biased;
+            _ = kick.notified() => {
+                let r = Reply::error(ErrorKind::Busy, "too many connections: this idle one is closed");
+                let _ = send(&mut wr, r, timeout).await;
+                return "closed to make room for a new connection".into();
+            }
+            r = tokio::time::timeout(timeout, read_line_bounded(&mut rd, &mut buf, max)) => r,
+        };
         wait_unfrozen(s).await;
+        let read = match read {
+            Ok(Ok(r)) => r,
+            Ok(Err(e)) => return format!("read error: {e}"),
+            Err(_) => {
+                let r = Reply::error(
+                    ErrorKind::Timeout,
+                    format!(
+                        "no complete line within the {} s heartbeat timeout: connection closed",
+                        timeout.as_secs_f64()
+                    ),
+                );
+                let _ = send(&mut wr, r, timeout).await;
+                let was = {
+                    let mut st = s.lock();
+                    let moving = st.stage.moving();
+                    let was = s.release(&mut st, id);
+                    if was && moving {
+                        st.stage.trip_watchdog();
+                    }
+                    was
+                };
+                if was {
+                    tracing::warn!("stage server: controller {peer} fell silent: stage stopped");
+                }
+                return "silent for the heartbeat timeout".into();
+            }
+        };
         s.lines.fetch_add(1, Ordering::Relaxed);
-        s.heard();
-        let reply = match read {
-            LineRead::Eof => return Ok(()),
-            LineRead::Line => match Request::parse(&buf) {
-                Ok(req) => s.stage().handle(&req, s.wall_t()),
-                Err(r) => r,
+        let (reply, close) = match read {
+            LineRead::Eof => return "closed by the client".into(),
+            LineRead::Line => match answer(s, id, peer, &buf) {
+                Ok(r) => (r, false),
+                Err(r) => (r, true),
             },
-            LineRead::TooLong => Reply::error(
-                ErrorKind::TooLong,
-                format!("line longer than {} bytes skipped", s.cfg.max_line),
-            ),
-            LineRead::Truncated => Reply::error(
-                ErrorKind::Malformed,
-                format!(
-                    "line cut short by the end of the connection after {} bytes",
-                    buf.len()
+            LineRead::TooLong => {
+                tracing::warn!("stage server: connection {id} from {peer}: line over {max} bytes");
+                (
+                    Reply::error(
+                        ErrorKind::TooLong,
+                        format!("line longer than {max} bytes: connection closed"),
+                    ),
+                    true,
+                )
+            }
+            LineRead::Truncated => (
+                Reply::error(
+                    ErrorKind::Malformed,
+                    format!(
+                        "line cut short by the end of the connection after {} bytes",
+                        buf.len()
+                    ),
                 ),
+                true,
             ),
         };
-        wr.write_all(reply.to_line().as_bytes()).await?;
-        if read == LineRead::Truncated {
-            return Ok(());
+        match send(&mut wr, reply, timeout).await {
+            Ok(Ok(())) => {}
+            Ok(Err(e)) => return format!("write error: {e}"),
+            Err(_) => return "did not read its replies".into(),
+        }
+        s.persist(false);
+        if close {
+            return "closed after an error".into();
         }
     }
 }
@@ -414,17 +878,27 @@ async fn watchdog_loop(s: Arc<Shared>) {
     tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
     loop {
         tick.tick().await;
-        let mut st = s.stage();
-        if let Some(t) = s.wall_t() {
-            st.advance_to(t);
-        }
-        let silent = s.silent_for() > s.cfg.watchdog;
-        if st.moving() && (silent || !s.connected.load(Ordering::SeqCst)) {
-            st.trip_watchdog();
+        let now = s.now();
+        let fired = {
+            let mut st = s.lock();
+            let fired = st.stage.tick(now);
+            if fired || st.stage.silent_for(now) > s.cfg.watchdog.as_secs_f64() {
+                // A silent controller loses control: its connection goes.
+                if let Some(c) = st.controller.take() {
+                    if let Some(o) = st.open.iter().find(|o| o.id == c.id) {
+                        o.kick.notify_one();
+                    }
+                    st.stage.stop();
+                }
+            }
+            fired
+        };
+        if fired {
             tracing::warn!(
                 "stage server: no command for {:?}: stage stopped",
                 s.cfg.watchdog
             );
         }
+        s.persist(false);
     }
 }

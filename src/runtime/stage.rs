@@ -20,6 +20,11 @@ use tokio::io::{AsyncWriteExt, BufReader};
 use tokio::net::TcpStream;
 use tokio::net::tcp::{OwnedReadHalf, OwnedWriteHalf};
 
+/// A stage found, on reconnecting, further than this from where it was
+/// last known, pixels, has moved while the link was down (the references
+/// are then identified again).
+pub const RELINK_TOLERANCE_PX: f64 = 1.0;
+
 /// Why a stage request failed.
 #[derive(Debug, thiserror::Error)]
 pub enum StageError {
@@ -422,7 +427,12 @@ impl Stage for TcpStage {
         let hello = Request::Hello {
             client: "smfcouple".into(),
         };
-        match self.request(&hello).await? {
+        // Refused (another client controls the stage): no half-open link.
+        let reply = self
+            .request(&hello)
+            .await
+            .inspect_err(|_| self.conn = None)?;
+        match reply {
             Reply::Hello {
                 travel_min,
                 travel_max,
