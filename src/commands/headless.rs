@@ -79,6 +79,10 @@ pub struct Args {
     /// Stage link timeout for one request, milliseconds.
     #[arg(long, default_value_t = 50)]
     pub stage_timeout_ms: u64,
+    /// A stage link down for longer than this many seconds fails the run;
+    /// a shorter outage waits in the safe state and resumes.
+    #[arg(long, default_value_t = 30.0)]
+    pub link_outage_limit: f64,
     /// Run over recorded frames (a FITS file, cube, multi-extension file,
     /// directory or glob) instead of the simulator; --scene then only
     /// gives the configuration the recording's own keys do not.
@@ -135,6 +139,7 @@ impl Default for Args {
             paced_hz: None,
             frame_period: None,
             stage_timeout_ms: 50,
+            link_outage_limit: 30.0,
         }
     }
 }
@@ -334,6 +339,7 @@ pub fn execute(a: &Args) -> anyhow::Result<Outcome> {
             .map(TelemetryWriter::create)
             .transpose()?,
         recorder,
+        link_outage_limit: a.link_outage_limit,
         ..RuntimeConfig::default()
     };
     let rt = tokio::runtime::Builder::new_multi_thread()

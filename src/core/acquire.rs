@@ -185,7 +185,17 @@ pub enum Command {
     StopAlign,
     /// The stage link dropped or came back (from the shell).
     StageLinkDown(String),
+    /// The link is back and the stage is where it was last known.
     StageLinkUp,
+    /// The link is back but the stage is `distance` pixels from where it
+    /// was last known (it moved, or its controller restarted elsewhere):
+    /// the references are identified again before the loop closes.
+    StageLinkUpMoved {
+        distance: f64,
+    },
+    /// The link has been down longer than the shell allows: the run fails
+    /// with this reason.
+    StageLinkLost(String),
 }
 
 /// Severity of a message.
@@ -552,6 +562,46 @@ impl Acquisition {
                     self.pi.reset();
                     self.set_phase(back, &mut fx);
                     fx.push(info("stage link restored: loop resumed"));
+                }
+            }
+            Command::StageLinkUpMoved { distance } => {
+                self.link_up = true;
+                if self.is_closed_loop() {
+                    // The references moved with the stage: where the tracker
+                    // expects them is stale. Identify them afresh from the
+                    // frames with the references on (those before, without
+                    // them, show the sky, which did not move).
+                    self.stop(&mut fx);
+                    self.tracker = None;
+                    self.asterism = None;
+                    self.resume = None;
+                    self.in_lock = 0;
+                    self.after.clear();
+                    self.settle_left = 0;
+                    self.retries_left = self.cfg.identify_retries;
+                    if !self.refs_on {
+                        self.refs_on = true;
+                        self.settle_left = self.cfg.ref_settle_frames;
+                        fx.push(Effect::SetRefs(true));
+                    }
+                    fx.push(warn(&format!(
+                        "stage link restored, but the stage moved {distance:.1} px while it was down: identifying the references again"
+                    )));
+                    self.set_phase(Phase::ReferencesOn, &mut fx);
+                } else {
+                    if self.phase == Phase::ReferencesOn {
+                        self.after.clear();
+                    }
+                    fx.push(info(&format!(
+                        "stage link restored (the stage moved {distance:.1} px while it was down)"
+                    )));
+                }
+            }
+            Command::StageLinkLost(why) => {
+                self.link_up = false;
+                if !matches!(self.phase, Phase::Failed(_)) {
+                    self.stop(&mut fx);
+                    self.fail(why, &mut fx);
                 }
             }
         }

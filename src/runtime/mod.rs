@@ -177,6 +177,9 @@ pub struct RuntimeConfig {
     /// the queue is full the frame is skipped for the interface (counted in
     /// `display_dropped`), never for the telemetry.
     pub observe: Option<usize>,
+    /// A stage link down longer than this, seconds, fails the run (a
+    /// shorter outage never does: the loop waits in the safe state).
+    pub link_outage_limit: f64,
 }
 
 impl Default for RuntimeConfig {
@@ -193,6 +196,7 @@ impl Default for RuntimeConfig {
             telemetry: None,
             recorder: None,
             observe: None,
+            link_outage_limit: 30.0,
         }
     }
 }
@@ -383,6 +387,14 @@ impl Runtime {
                 expected: "a positive frame rate",
             });
         }
+        if !(cfg.link_outage_limit > 0.0 && cfg.link_outage_limit.is_finite()) {
+            return Err(RuntimeError::Setting {
+                field: "link_outage_limit",
+                value: cfg.link_outage_limit.to_string(),
+                expected: "a positive time in seconds",
+            });
+        }
+        let outage = Duration::from_secs_f64(cfg.link_outage_limit);
         let period = match &source {
             Source::Simulator(sim) => Some(sim.frame_period()),
             Source::Cycle {
@@ -461,6 +473,7 @@ impl Runtime {
                         counters.clone(),
                         idle,
                         idle,
+                        outage,
                     )),
                     SourceKind::Cycle(..) | SourceKind::Archive(_) | SourceKind::Watch(..) => {
                         let start = match &src {
@@ -477,6 +490,7 @@ impl Runtime {
                             counters.clone(),
                             idle,
                             idle,
+                            outage,
                         ))
                     }
                 }
@@ -490,6 +504,7 @@ impl Runtime {
                     counters.clone(),
                     timeouts.heartbeat,
                     timeouts.retry,
+                    outage,
                 ))
             }
         };
@@ -812,7 +827,7 @@ async fn core_loop(
                 };
                 match &cmd {
                     Command::StageLinkDown(why) => link_down = Some(why.clone()),
-                    Command::StageLinkUp => link_down = None,
+                    Command::StageLinkUp | Command::StageLinkUpMoved { .. } => link_down = None,
                     _ => {}
                 }
                 let fx = acq.command(cmd);
@@ -926,6 +941,90 @@ async fn route(
     refs
 }
 
+/// The stage task's view of the link: up or down since when, and where the
+/// stage was last known to be.
+struct LinkState {
+    up: bool,
+    down_since: Option<Instant>,
+    last_error: String,
+    lost_reported: bool,
+    /// The last position the stage reported.
+    known: Option<Point>,
+}
+
+impl LinkState {
+    /// Report a failure once: the core hears it before anything the stage
+    /// task answers afterwards (the position reply of the next frame).
+    fn down(
+        &mut self,
+        e: StageError,
+        rep: &mut StageReport,
+        cmd_tx: &mpsc::UnboundedSender<Command>,
+    ) {
+        self.last_error = e.to_string();
+        if self.up {
+            self.up = false;
+            self.down_since = Some(Instant::now());
+            self.lost_reported = false;
+            rep.link_downs += 1;
+            tracing::warn!("{e}");
+            let _ = cmd_tx.send(Command::StageLinkDown(e.to_string()));
+        }
+    }
+
+    /// Down for longer than `limit`: tell the core once, it fails the run.
+    fn check_outage(&mut self, limit: Duration, cmd_tx: &mpsc::UnboundedSender<Command>) {
+        if let Some(t0) = self.down_since
+            && !self.up
+            && !self.lost_reported
+            && t0.elapsed() > limit
+        {
+            self.lost_reported = true;
+            let why = format!(
+                "stage link down for more than the {} s outage limit: {}",
+                limit.as_secs_f64(),
+                self.last_error
+            );
+            tracing::error!("{why}");
+            let _ = cmd_tx.send(Command::StageLinkLost(why));
+        }
+    }
+
+    /// Try to reconnect; on success tell the core whether the stage is
+    /// where it was last known.
+    async fn reconnect<S: Stage>(
+        &mut self,
+        stage: &mut S,
+        cmd_tx: &mpsc::UnboundedSender<Command>,
+    ) {
+        match stage.connect().await {
+            Ok(p) => {
+                self.up = true;
+                self.down_since = None;
+                let moved = self
+                    .known
+                    .map(|q| q.dist(p))
+                    .filter(|d| *d > stage::RELINK_TOLERANCE_PX);
+                self.known = Some(p);
+                let cmd = match moved {
+                    Some(distance) => {
+                        tracing::warn!(
+                            "stage link restored: the stage moved {distance:.2} px while it was down"
+                        );
+                        Command::StageLinkUpMoved { distance }
+                    }
+                    None => Command::StageLinkUp,
+                };
+                let _ = cmd_tx.send(cmd);
+            }
+            Err(e) => {
+                self.last_error = e.to_string();
+                tracing::debug!("{e}");
+            }
+        }
+    }
+}
+
 async fn stage_loop<S: Stage>(
     mut stage: S,
     mut rx: mpsc::Receiver<StageRequest>,
@@ -933,31 +1032,25 @@ async fn stage_loop<S: Stage>(
     counters: Arc<Counters>,
     heartbeat: Duration,
     retry: Duration,
+    outage_limit: Duration,
 ) -> StageReport {
     let mut rep = StageReport::default();
-    let mut up = match stage.connect().await {
-        Ok(_) => true,
-        Err(e) => {
-            rep.link_downs += 1;
-            let _ = cmd_tx.send(Command::StageLinkDown(e.to_string()));
-            false
-        }
+    let mut link = LinkState {
+        up: true,
+        down_since: None,
+        last_error: String::new(),
+        lost_reported: false,
+        known: None,
     };
+    match stage.connect().await {
+        Ok(p) => link.known = Some(p),
+        Err(e) => link.down(e, &mut rep, &cmd_tx),
+    }
     let mut next_retry = Instant::now() + retry;
     let mut hb = tokio::time::interval(heartbeat);
     hb.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
     hb.tick().await;
 
-    // Reports a failure once: the core hears it before anything the stage
-    // task answers afterwards (the position reply of the next frame).
-    let down = |e: StageError, up: &mut bool, rep: &mut StageReport| {
-        if *up {
-            *up = false;
-            rep.link_downs += 1;
-            tracing::warn!("{e}");
-            let _ = cmd_tx.send(Command::StageLinkDown(e.to_string()));
-        }
-    };
     loop {
         tokio::select! {
             biased;
@@ -965,7 +1058,7 @@ async fn stage_loop<S: Stage>(
                 let Some(req) = req else { break };
                 match req {
                     StageRequest::Velocity(v, k, at, told) => {
-                        if !up {
+                        if !link.up {
                             // Never sent. Commands the core issued before
                             // it heard of the failure (frames in flight
                             // while a frozen server timed out) are not its
@@ -982,7 +1075,7 @@ async fn stage_loop<S: Stage>(
                         rep.latencies_ms.push((k, at.elapsed().as_secs_f64() * 1e3));
                         counters.stage_commands.fetch_add(1, Ordering::SeqCst);
                         if let Err(e) = stage.set_velocity(v).await {
-                            down(e, &mut up, &mut rep);
+                            link.down(e, &mut rep, &cmd_tx);
                             next_retry = Instant::now() + retry;
                         }
                     }
@@ -991,21 +1084,24 @@ async fn stage_loop<S: Stage>(
                             rep.latencies_ms.push((k, at.elapsed().as_secs_f64() * 1e3));
                         }
                         counters.stage_commands.fetch_add(1, Ordering::SeqCst);
-                        if up && let Err(e) = stage.stop().await {
-                            down(e, &mut up, &mut rep);
+                        if link.up && let Err(e) = stage.stop().await {
+                            link.down(e, &mut rep, &cmd_tx);
                             next_retry = Instant::now() + retry;
                         }
                     }
                     StageRequest::Position(t, reply) => {
-                        if !up && Instant::now() >= next_retry {
-                            up = reconnect(&mut stage, &cmd_tx).await;
+                        if !link.up && Instant::now() >= next_retry {
+                            link.reconnect(&mut stage, &cmd_tx).await;
                             next_retry = Instant::now() + retry;
                         }
-                        let p = if up {
+                        let p = if link.up {
                             match stage.position(t).await {
-                                Ok(p) => Some(p),
+                                Ok(p) => {
+                                    link.known = Some(p);
+                                    Some(p)
+                                }
                                 Err(e) => {
-                                    down(e, &mut up, &mut rep);
+                                    link.down(e, &mut rep, &cmd_tx);
                                     next_retry = Instant::now() + retry;
                                     None
                                 }
@@ -1013,40 +1109,29 @@ async fn stage_loop<S: Stage>(
                         } else {
                             None
                         };
+                        link.check_outage(outage_limit, &cmd_tx);
                         let _ = reply.send(p);
                     }
                 }
             }
             _ = hb.tick() => {
-                if up {
+                if link.up {
                     if let Err(e) = stage.heartbeat().await {
-                        down(e, &mut up, &mut rep);
+                        link.down(e, &mut rep, &cmd_tx);
                         next_retry = Instant::now() + retry;
                     }
                 } else if Instant::now() >= next_retry {
-                    up = reconnect(&mut stage, &cmd_tx).await;
+                    link.reconnect(&mut stage, &cmd_tx).await;
                     next_retry = Instant::now() + retry;
                 }
+                link.check_outage(outage_limit, &cmd_tx);
             }
         }
     }
-    if up {
+    if link.up {
         let _ = stage.stop().await;
     }
     rep
-}
-
-async fn reconnect<S: Stage>(stage: &mut S, cmd_tx: &mpsc::UnboundedSender<Command>) -> bool {
-    match stage.connect().await {
-        Ok(_) => {
-            let _ = cmd_tx.send(Command::StageLinkUp);
-            true
-        }
-        Err(e) => {
-            tracing::debug!("{e}");
-            false
-        }
-    }
 }
 
 /// A processed frame on its way to the telemetry: the frame, the state
