@@ -82,6 +82,7 @@ pub fn run(a: &Args) -> anyhow::Result<()> {
     );
     let _ = tracing_subscriber::fmt()
         .with_writer(std::io::stderr)
+        .with_ansi(false)
         .with_max_level(tracing::Level::INFO)
         .try_init();
     let scene = Scene::load(&a.scene)?;

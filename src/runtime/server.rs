@@ -485,9 +485,12 @@ impl Shared {
             || match sv.last {
                 None => true,
                 Some((q, was_moving)) => {
-                    (q != p && !moving)
-                        || (was_moving && !moving)
-                        || (moving && sv.at.is_none_or(|at| at.elapsed() >= SAVE_PERIOD))
+                    if moving {
+                        sv.at.is_none_or(|at| at.elapsed() >= SAVE_PERIOD)
+                    } else {
+                        // Stopped since the last write, or moved since.
+                        was_moving || q != p
+                    }
                 }
             };
         if !due {
@@ -798,9 +801,28 @@ async fn serve_conn(
         let read = tokio::select! {
             biased;
             _ = kick.notified() => {
-                let r = Reply::error(ErrorKind::Busy, "too many connections: this idle one is closed");
+                // Evicted connections are off the list; a silent controller
+                // kicked by the watchdog is still on it.
+                let evicted = !s.lock().open.iter().any(|o| o.id == id);
+                let (r, why) = if evicted {
+                    (
+                        Reply::error(ErrorKind::Busy, "too many connections: this idle one is closed"),
+                        "closed to make room for a new connection",
+                    )
+                } else {
+                    (
+                        Reply::error(
+                            ErrorKind::Timeout,
+                            format!(
+                                "no line within the {} s heartbeat timeout: stage stopped, control released, connection closed",
+                                timeout.as_secs_f64()
+                            ),
+                        ),
+                        "silent controller closed by the watchdog",
+                    )
+                };
                 let _ = send(&mut wr, r, timeout).await;
-                return "closed to make room for a new connection".into();
+                return why.into();
             }
             r = tokio::time::timeout(timeout, read_line_bounded(&mut rd, &mut buf, max)) => r,
         };
