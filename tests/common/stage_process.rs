@@ -14,7 +14,8 @@ pub fn spawn_stage_server(listen: &str, start: Option<&str>) -> (std::process::C
     spawn_stage_server_with(listen, &extra, false)
 }
 
-/// Start `stage-server --listen LISTEN --clock client EXTRA…`; its stderr is
+/// Start `stage-server --listen LISTEN --clock client EXTRA…` (EXTRA may
+/// name another clock); its stderr is
 /// kept (piped) when `stderr` is set, else dropped.
 #[allow(dead_code)]
 pub fn spawn_stage_server_with(
@@ -23,7 +24,10 @@ pub fn spawn_stage_server_with(
     stderr: bool,
 ) -> (std::process::Child, String) {
     let mut cmd = std::process::Command::new(env!("CARGO_BIN_EXE_smfcouple"));
-    cmd.args(["stage-server", "--listen", listen, "--clock", "client"]);
+    cmd.args(["stage-server", "--listen", listen]);
+    if !extra.contains(&"--clock") {
+        cmd.args(["--clock", "client"]);
+    }
     cmd.args(extra);
     let mut child = cmd
         .stdout(std::process::Stdio::piped())
