@@ -26,7 +26,9 @@
 //!   interface and the stage link.
 //! - stage: owns the `Stage` (in-process or TCP), serializes commands and
 //!   position queries, sends heartbeats, reports link loss and recovery to
-//!   the core as `Command::StageLinkDown` / `StageLinkUp`, reconnects.
+//!   the core as `Command::StageLinkDown` / `StageLinkUp` (or
+//!   `StageLinkUpMoved` when the stage came back elsewhere), reconnects,
+//!   and reports an outage beyond `link_outage_limit` as `StageLinkLost`.
 //! - telemetry: one row per processed frame, never skipped.
 //! - interface: reads the newest `View` from a watch channel (it may skip).
 //!
