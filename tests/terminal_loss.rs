@@ -264,8 +264,13 @@ fn closing_the_terminal_while_holding_stops_the_stage_and_exits() {
     // The reason is in the recording's event log.
     let events = std::fs::read_to_string(record.path().join("events.jsonl"))
         .expect("the recording's event log");
+    // Whichever the interface noticed first: the hang-up, or the write
+    // that the dead terminal refused.
+    let end = events.lines().last().unwrap_or_default();
     assert!(
-        events.contains("operator lost") && events.contains("hung up"),
+        end.contains(r#""to":"stopped""#)
+            && end.contains("operator lost (")
+            && (end.contains("hung up") || end.contains("writing to the terminal")),
         "{events}"
     );
 

@@ -87,6 +87,10 @@ pub struct Args {
     /// Stage link timeout for one request, milliseconds.
     #[arg(long, default_value_t = 50)]
     pub stage_timeout_ms: u64,
+    /// A stage link down for longer than this many seconds fails the run;
+    /// a shorter outage waits in the safe state and resumes.
+    #[arg(long, default_value_t = 30.0)]
+    pub link_outage_limit: f64,
     /// Run over recorded frames (a FITS file, cube, multi-extension file,
     /// directory or glob) instead of the simulator; --scene then only
     /// gives the configuration the recording's own keys do not.
@@ -144,6 +148,7 @@ impl Default for Args {
             paced_hz: None,
             frame_period: None,
             stage_timeout_ms: 50,
+            link_outage_limit: 30.0,
         }
     }
 }
@@ -392,6 +397,7 @@ pub fn execute_with(a: &Args, out: Keep) -> anyhow::Result<Outcome> {
         recorder,
         keep_timings: false,
         print_events: out.print_events,
+        link_outage_limit: a.link_outage_limit,
         ..RuntimeConfig::default()
     };
     let rt = tokio::runtime::Builder::new_multi_thread()

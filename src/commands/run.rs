@@ -43,6 +43,10 @@ pub struct Args {
     /// Stage link timeout for one request, milliseconds.
     #[arg(long, default_value_t = 50)]
     pub stage_timeout_ms: u64,
+    /// A stage link down for longer than this many seconds fails the run;
+    /// a shorter outage waits in the safe state and resumes.
+    #[arg(long, default_value_t = 30.0)]
+    pub link_outage_limit: f64,
 }
 
 impl Default for Args {
@@ -56,6 +60,7 @@ impl Default for Args {
             record: None,
             stage: None,
             stage_timeout_ms: 50,
+            link_outage_limit: 30.0,
         }
     }
 }
@@ -118,7 +123,9 @@ pub fn run(a: &Args) -> anyhow::Result<()> {
         script: operator_script(),
         stage,
         keep_rows: false,
+        keep_timings: false,
         recorder,
+        link_outage_limit: a.link_outage_limit,
         ..RuntimeConfig::default()
     };
     let mfd = cfg.acquire.mfd;

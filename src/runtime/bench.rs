@@ -197,19 +197,25 @@ pub fn soak_rss_growth(at: u64, frames: usize) -> anyhow::Result<(f64, f64, f64)
         let run = Runtime::start(Source::Simulator(Box::new(sim)), cfg).await?;
         let shown = spawn_counting_display(&run);
         let counters = run.counters.clone();
-        // Sample when the core passes `at`, without slowing it down.
+        // Sample when the core passes `at` and just before the last frame
+        // (the run still under way, nothing torn down), without slowing it.
+        let last = (frames as u64).saturating_sub(10).max(at);
         let sampler = tokio::spawn(async move {
+            let mut early = None;
             loop {
-                if super::Counters::get(&counters.processed) >= at {
-                    return rss_mb();
+                let k = super::Counters::get(&counters.processed);
+                if early.is_none() && k >= at {
+                    early = Some(rss_mb());
+                }
+                if k >= last {
+                    return (early.unwrap_or(f64::NAN), rss_mb());
                 }
                 tokio::time::sleep(Duration::from_millis(2)).await;
             }
         });
         let rep = run.finish().await?;
-        let late = rss_mb();
         shown.abort();
-        let early = sampler.await.unwrap_or(f64::NAN);
+        let (early, late) = sampler.await.unwrap_or((f64::NAN, f64::NAN));
         anyhow::ensure!(rep.processed == frames as u64, "the soak run lost frames");
         Ok::<_, anyhow::Error>((early, late))
     })?;

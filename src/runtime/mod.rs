@@ -26,7 +26,9 @@
 //!   interface and the stage link.
 //! - stage: owns the `Stage` (in-process or TCP), serializes commands and
 //!   position queries, sends heartbeats, reports link loss and recovery to
-//!   the core as `Command::StageLinkDown` / `StageLinkUp`, reconnects.
+//!   the core as `Command::StageLinkDown` / `StageLinkUp` (or
+//!   `StageLinkUpMoved` when the stage came back elsewhere), reconnects,
+//!   and reports an outage beyond `link_outage_limit` as `StageLinkLost`.
 //! - telemetry: one row per processed frame, never skipped.
 //! - interface: reads the newest `View` from a watch channel (it may skip).
 //!
@@ -53,6 +55,7 @@ pub mod bench;
 pub mod protocol;
 pub mod server;
 pub mod stage;
+pub mod state_file;
 
 use crate::core::acquire::{
     AcquireConfig, AcquireError, Acquisition, Command, Effect, Level, Phase, Snapshot,
@@ -182,6 +185,9 @@ pub struct RuntimeConfig {
     pub keep_timings: bool,
     /// Print each state change to stderr as it happens, one line each.
     pub print_events: bool,
+    /// A stage link down longer than this, seconds, fails the run (a
+    /// shorter outage never does: the loop waits in the safe state).
+    pub link_outage_limit: f64,
 }
 
 impl Default for RuntimeConfig {
@@ -200,6 +206,7 @@ impl Default for RuntimeConfig {
             observe: None,
             keep_timings: true,
             print_events: false,
+            link_outage_limit: 30.0,
         }
     }
 }
@@ -422,6 +429,17 @@ impl Runtime {
                 expected: "a frame rate from 1 frame an hour (0.000278) to 1 MHz",
             });
         }
+        // Bounded above as well: a Duration of 1e300 s cannot be made.
+        let outage = match Duration::try_from_secs_f64(cfg.link_outage_limit) {
+            Ok(d) if cfg.link_outage_limit > 0.0 && cfg.link_outage_limit <= 86_400.0 => d,
+            _ => {
+                return Err(RuntimeError::Setting {
+                    field: "link_outage_limit",
+                    value: cfg.link_outage_limit.to_string(),
+                    expected: "a time in seconds above 0 and at most a day (86400)",
+                });
+            }
+        };
         let period = match &source {
             Source::Simulator(sim) => Some(sim.frame_period()),
             Source::Cycle {
@@ -500,6 +518,8 @@ impl Runtime {
                         counters.clone(),
                         idle,
                         idle,
+                        outage,
+                        cfg.keep_timings,
                     )),
                     SourceKind::Cycle(..) | SourceKind::Archive(_) | SourceKind::Watch(..) => {
                         let start = match &src {
@@ -516,6 +536,8 @@ impl Runtime {
                             counters.clone(),
                             idle,
                             idle,
+                            outage,
+                            cfg.keep_timings,
                         ))
                     }
                 }
@@ -529,6 +551,8 @@ impl Runtime {
                     counters.clone(),
                     timeouts.heartbeat,
                     timeouts.retry,
+                    outage,
+                    cfg.keep_timings,
                 ))
             }
         };
@@ -858,7 +882,7 @@ async fn core_loop(
                 };
                 match &cmd {
                     Command::StageLinkDown(why) => link_down = Some(why.clone()),
-                    Command::StageLinkUp => link_down = None,
+                    Command::StageLinkUp | Command::StageLinkUpMoved { .. } => link_down = None,
                     _ => {}
                 }
                 let fx = acq.command(cmd);
@@ -983,6 +1007,90 @@ async fn route(
     refs
 }
 
+/// The stage task's view of the link: up or down since when, and where the
+/// stage was last known to be.
+struct LinkState {
+    up: bool,
+    down_since: Option<Instant>,
+    last_error: String,
+    lost_reported: bool,
+    /// The last position the stage reported.
+    known: Option<Point>,
+}
+
+impl LinkState {
+    /// Report a failure once: the core hears it before anything the stage
+    /// task answers afterwards (the position reply of the next frame).
+    fn down(
+        &mut self,
+        e: StageError,
+        rep: &mut StageReport,
+        cmd_tx: &mpsc::UnboundedSender<Command>,
+    ) {
+        self.last_error = e.to_string();
+        if self.up {
+            self.up = false;
+            self.down_since = Some(Instant::now());
+            self.lost_reported = false;
+            rep.link_downs += 1;
+            tracing::warn!("{e}");
+            let _ = cmd_tx.send(Command::StageLinkDown(e.to_string()));
+        }
+    }
+
+    /// Down for longer than `limit`: tell the core once, it fails the run.
+    fn check_outage(&mut self, limit: Duration, cmd_tx: &mpsc::UnboundedSender<Command>) {
+        if let Some(t0) = self.down_since
+            && !self.up
+            && !self.lost_reported
+            && t0.elapsed() > limit
+        {
+            self.lost_reported = true;
+            let why = format!(
+                "stage link down for more than the {} s outage limit: {}",
+                limit.as_secs_f64(),
+                self.last_error
+            );
+            tracing::error!("{why}");
+            let _ = cmd_tx.send(Command::StageLinkLost(why));
+        }
+    }
+
+    /// Try to reconnect; on success tell the core whether the stage is
+    /// where it was last known.
+    async fn reconnect<S: Stage>(
+        &mut self,
+        stage: &mut S,
+        cmd_tx: &mpsc::UnboundedSender<Command>,
+    ) {
+        match stage.connect().await {
+            Ok(p) => {
+                self.up = true;
+                self.down_since = None;
+                let moved = self
+                    .known
+                    .map(|q| q.dist(p))
+                    .filter(|d| *d > stage::RELINK_TOLERANCE_PX);
+                self.known = Some(p);
+                let cmd = match moved {
+                    Some(distance) => {
+                        tracing::warn!(
+                            "stage link restored: the stage moved {distance:.2} px while it was down"
+                        );
+                        Command::StageLinkUpMoved { distance }
+                    }
+                    None => Command::StageLinkUp,
+                };
+                let _ = cmd_tx.send(cmd);
+            }
+            Err(e) => {
+                self.last_error = e.to_string();
+                tracing::debug!("{e}");
+            }
+        }
+    }
+}
+
 async fn stage_loop<S: Stage>(
     mut stage: S,
     mut rx: mpsc::Receiver<StageRequest>,
@@ -990,120 +1098,111 @@ async fn stage_loop<S: Stage>(
     counters: Arc<Counters>,
     heartbeat: Duration,
     retry: Duration,
+    outage_limit: Duration,
+    keep_timings: bool,
 ) -> StageReport {
     let mut rep = StageReport::default();
-    let mut up = match stage.connect().await {
-        Ok(_) => true,
-        Err(e) => {
-            rep.link_downs += 1;
-            let _ = cmd_tx.send(Command::StageLinkDown(e.to_string()));
-            false
-        }
+    let mut link = LinkState {
+        up: true,
+        down_since: None,
+        last_error: String::new(),
+        lost_reported: false,
+        known: None,
     };
+    match stage.connect().await {
+        Ok(p) => link.known = Some(p),
+        Err(e) => link.down(e, &mut rep, &cmd_tx),
+    }
     let mut next_retry = Instant::now() + retry;
     let mut hb = tokio::time::interval(heartbeat);
     hb.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
     hb.tick().await;
 
-    // Reports a failure once: the core hears it before anything the stage
-    // task answers afterwards (the position reply of the next frame).
-    let down = |e: StageError, up: &mut bool, rep: &mut StageReport| {
-        if *up {
-            *up = false;
-            rep.link_downs += 1;
-            tracing::warn!("{e}");
-            let _ = cmd_tx.send(Command::StageLinkDown(e.to_string()));
-        }
-    };
     loop {
         tokio::select! {
-            biased;
-            req = rx.recv() => {
-                let Some(req) = req else { break };
-                match req {
-                    StageRequest::Velocity(v, k, at, told) => {
-                        if !up {
-                            // Never sent. Commands the core issued before
-                            // it heard of the failure (frames in flight
-                            // while a frozen server timed out) are not its
-                            // fault; motion after it was told would be.
-                            if v != Point::default() {
-                                if told {
-                                    rep.commands_while_down += 1;
-                                } else {
-                                    rep.commands_in_flight_dropped += 1;
+                    biased;
+                    req = rx.recv() => {
+                        let Some(req) = req else { break };
+                        match req {
+                            StageRequest::Velocity(v, k, at, told) => {
+                                if !link.up {
+                                    // Never sent. Commands the core issued before
+                                    // it heard of the failure (frames in flight
+                                    // while a frozen server timed out) are not its
+                                    // fault; motion after it was told would be.
+                                    if v != Point::default() {
+                                        if told {
+                                            rep.commands_while_down += 1;
+                                        } else {
+                                            rep.commands_in_flight_dropped += 1;
+                                        }
+                                    }
+                                    continue;
                                 }
-                            }
-                            continue;
-                        }
-                        rep.latencies_ms.push((k, at.elapsed().as_secs_f64() * 1e3));
-                        counters.stage_commands.fetch_add(1, Ordering::SeqCst);
-                        if let Err(e) = stage.set_velocity(v).await {
-                            down(e, &mut up, &mut rep);
-                            next_retry = Instant::now() + retry;
-                        }
-                    }
-                    StageRequest::Stop(k, at) => {
-                        if let Some(at) = at {
-                            rep.latencies_ms.push((k, at.elapsed().as_secs_f64() * 1e3));
-                        }
-                        counters.stage_commands.fetch_add(1, Ordering::SeqCst);
-                        if up && let Err(e) = stage.stop().await {
-                            down(e, &mut up, &mut rep);
-                            next_retry = Instant::now() + retry;
-                        }
-                    }
-                    StageRequest::Position(t, reply) => {
-                        if !up && Instant::now() >= next_retry {
-                            up = reconnect(&mut stage, &cmd_tx).await;
-                            next_retry = Instant::now() + retry;
-                        }
-                        let p = if up {
-                            match stage.position(t).await {
-                                Ok(p) => Some(p),
-                                Err(e) => {
-                                    down(e, &mut up, &mut rep);
-                                    next_retry = Instant::now() + retry;
-                                    None
-                                }
-                            }
-                        } else {
-                            None
-                        };
-                        let _ = reply.send(p);
-                    }
-                }
-            }
-            _ = hb.tick() => {
-                if up {
-                    if let Err(e) = stage.heartbeat().await {
-                        down(e, &mut up, &mut rep);
-                        next_retry = Instant::now() + retry;
-                    }
-                } else if Instant::now() >= next_retry {
-                    up = reconnect(&mut stage, &cmd_tx).await;
-                    next_retry = Instant::now() + retry;
-                }
-            }
+                                if keep_timings {
+         rep.latencies_ms.push((k, at.elapsed().as_secs_f64() * 1e3));
         }
+                                counters.stage_commands.fetch_add(1, Ordering::SeqCst);
+                                if let Err(e) = stage.set_velocity(v).await {
+                                    link.down(e, &mut rep, &cmd_tx);
+                                    next_retry = Instant::now() + retry;
+                                }
+                            }
+                            StageRequest::Stop(k, at) => {
+                                if let Some(at) = at {
+                                    if keep_timings {
+         rep.latencies_ms.push((k, at.elapsed().as_secs_f64() * 1e3));
+        }
+                                }
+                                counters.stage_commands.fetch_add(1, Ordering::SeqCst);
+                                if link.up && let Err(e) = stage.stop().await {
+                                    link.down(e, &mut rep, &cmd_tx);
+                                    next_retry = Instant::now() + retry;
+                                }
+                            }
+                            StageRequest::Position(t, reply) => {
+                                if !link.up && Instant::now() >= next_retry {
+                                    link.reconnect(&mut stage, &cmd_tx).await;
+                                    next_retry = Instant::now() + retry;
+                                }
+                                let p = if link.up {
+                                    match stage.position(t).await {
+                                        Ok(p) => {
+                                            link.known = Some(p);
+                                            Some(p)
+                                        }
+                                        Err(e) => {
+                                            link.down(e, &mut rep, &cmd_tx);
+                                            next_retry = Instant::now() + retry;
+                                            None
+                                        }
+                                    }
+                                } else {
+                                    None
+                                };
+                                link.check_outage(outage_limit, &cmd_tx);
+                                let _ = reply.send(p);
+                            }
+                        }
+                    }
+                    _ = hb.tick() => {
+                        if link.up {
+                            if let Err(e) = stage.heartbeat().await {
+                                link.down(e, &mut rep, &cmd_tx);
+                                next_retry = Instant::now() + retry;
+                            }
+                        } else if Instant::now() >= next_retry {
+                            link.reconnect(&mut stage, &cmd_tx).await;
+                            next_retry = Instant::now() + retry;
+                        }
+                        link.check_outage(outage_limit, &cmd_tx);
+                    }
+                }
     }
-    if up {
+    if link.up {
         let _ = stage.stop().await;
     }
     rep
-}
-
-async fn reconnect<S: Stage>(stage: &mut S, cmd_tx: &mpsc::UnboundedSender<Command>) -> bool {
-    match stage.connect().await {
-        Ok(_) => {
-            let _ = cmd_tx.send(Command::StageLinkUp);
-            true
-        }
-        Err(e) => {
-            tracing::debug!("{e}");
-            false
-        }
-    }
 }
 
 /// A processed frame on its way to the telemetry: the frame, the state

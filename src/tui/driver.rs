@@ -55,6 +55,9 @@ pub enum Control {
     Pause(bool),
     /// Stop the stage and end.
     Quit,
+    /// Stop the stage and end for this reason (the operator lost, a
+    /// signal): the run's event log ends with it.
+    End(String),
     /// Frame stepping and speed of a replay (a live source ignores it).
     Replay(crate::tui::replay::ReplayControl),
 }

@@ -59,6 +59,10 @@ impl Live {
                     }
                     Control::Pause(p) => control.pause(p),
                     Control::Quit => break,
+                    Control::End(why) => {
+                        control.stop_because(&why);
+                        break;
+                    }
                     Control::Replay(_) => {}
                 }
             }

@@ -278,7 +278,7 @@ impl Replayer {
     pub fn control(&mut self, c: Control) -> Option<Option<Update>> {
         let here = self.shown.unwrap_or(0);
         Some(match c {
-            Control::Quit => return None,
+            Control::Quit | Control::End(_) => return None,
             Control::Command(cmd) => {
                 let fx = self.rl.command(cmd);
                 self.pending.extend(messages(&fx));

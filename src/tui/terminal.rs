@@ -457,8 +457,13 @@ pub fn run(mut app: App, link: &Link) -> io::Result<Ended> {
             }
         }
     })();
-    // Whatever ended the loop, the source is told to stop (the stage with it).
-    let _ = link.control.send(Control::Quit);
+    // Whatever ended the loop, the source is told to stop (the stage with
+    // it), with the reason where there is one, before anything else.
+    let _ = link.control.send(match &result {
+        Ok(Ended::Quit) => Control::Quit,
+        Ok(ended) => Control::End(ended.reason().unwrap_or_default()),
+        Err(e) => Control::End(format!("the interface failed: {e}")),
+    });
     drop(session);
     result
 }
