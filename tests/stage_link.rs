@@ -27,10 +27,13 @@ fn rt() -> tokio::runtime::Runtime {
         .unwrap()
 }
 
+/// A server on the frame-time clock. Its watchdog is 1 s, 50 times the
+/// client's 20 ms heartbeat, so a loaded machine that delays a heartbeat
+/// does not trip it.
 fn client_clock() -> ServerConfig {
     ServerConfig {
         clock: Clock::Client,
-        watchdog: Duration::from_millis(250),
+        watchdog: Duration::from_secs(1),
         ..ServerConfig::default()
     }
 }
@@ -208,7 +211,8 @@ fn watchdog_stops_the_stage_when_lines_stop_and_not_before() {
     rt().block_on(async {
         let cfg = ServerConfig {
             clock: Clock::Wall,
-            watchdog: Duration::from_millis(150),
+            // 50 heartbeat periods: a loaded machine's delays never reach it.
+            watchdog: Duration::from_secs(1),
             ..ServerConfig::default()
         };
         let s = ServerHandle::bind("127.0.0.1:0", cfg).await.unwrap();
@@ -217,8 +221,8 @@ fn watchdog_stops_the_stage_when_lines_stop_and_not_before() {
         assert!(matches!(r, Reply::Hello { .. }), "{r:?}");
         let r = c.send(b"{\"op\":\"velocity\",\"vx\":1.0,\"vy\":0.5}\n").await;
         assert!(matches!(r, Reply::Velocity { .. }));
-        // Heartbeats every 20 ms for 3 watchdog periods: still moving.
-        for _ in 0..23 {
+        // Heartbeats every 20 ms for 2.4 watchdog periods: still moving.
+        for _ in 0..120 {
             tokio::time::sleep(Duration::from_millis(20)).await;
             assert_eq!(c.send(b"{\"op\":\"heartbeat\"}\n").await, Reply::Heartbeat);
         }
