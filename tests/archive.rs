@@ -129,8 +129,14 @@ fn other_softwares_files_in_one_archive() {
         }
     }
     let joined = bad_frames.join("\n");
-    assert_eq!(bad_frames.len(), 3, "{joined}");
-    assert!(joined.contains("nan.fits[HDU 0]: 3 pixels are NaN or infinite"));
+    assert_eq!(bad_frames.len(), 2, "{joined}");
+    // A few NaN pixels are repaired, and said so.
+    let k = find(&a, "nan.fits", 0);
+    let (_, note) = a.read_noted(k).unwrap();
+    assert!(
+        note.unwrap()
+            .contains("nan.fits[HDU 0]: 3 blank (NaN or infinite) pixels repaired"),
+    );
     assert!(joined.contains("bad_field.fits[HDU 1]: star field"));
     assert!(joined.contains("bad_refson.fits[HDU 0]: key REFSON"));
 }
@@ -251,13 +257,33 @@ fn three_by_three_image() {
 }
 
 #[test]
-fn nan_and_inf_pixels() {
+fn mostly_blank_frame() {
     let dir = with_bad(|d| {
-        std::fs::copy(fixtures("fits/nan.fits"), d.join("nan.fits")).unwrap();
+        let mut image = ndarray::Array2::from_elem((24, 32), 100.0f32);
+        image.slice_mut(ndarray::s![.., 10..]).fill(f32::NAN);
+        let frame = smfcouple::core::frame::Frame::from_image(9, image);
+        smfcouple::io::fits::write_frame(d.join("nan.fits"), &frame, &Default::default()).unwrap();
     });
     goes_on(
         dir.path(),
-        "nan.fits[HDU 0]: 3 pixels are NaN or infinite (blank), the first at x=5, y=2",
+        "nan.fits[HDU 0]: 528 of 768 pixels are NaN or infinite (blank), more than 50%",
+    );
+}
+
+#[test]
+fn a_few_nan_pixels_are_repaired() {
+    let dir = with_bad(|d| {
+        std::fs::copy(fixtures("fits/nan.fits"), d.join("nan.fits")).unwrap();
+    });
+    let mut a = open(dir.path());
+    assert_eq!(a.len(), 4);
+    let notes: Vec<String> = (0..4).filter_map(|k| a.read_noted(k).unwrap().1).collect();
+    assert_eq!(notes.len(), 1);
+    assert!(
+        notes[0].ends_with(
+            "nan.fits[HDU 0]: 3 blank (NaN or infinite) pixels repaired with the median of finite neighbours, the first at x=5, y=2 (0-based)"
+        ),
+        "{notes:?}"
     );
 }
 

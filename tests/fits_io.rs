@@ -496,20 +496,25 @@ fn image_too_small() {
 
 #[test]
 fn nan_pixels() {
-    let (e, msg) = err_of(&fixture("nan.fits"));
+    // Three blank pixels of 768 (NaN at (5, 2) and (10, 20), +Inf at the
+    // corner (31, 23)) are repaired with their finite neighbours' median.
+    let path = fixture("nan.fits");
+    let mut r = FitsReader::open(&path).unwrap();
+    let (f, note) = r.read_frame_noted(0).unwrap();
     assert_eq!(
-        e,
-        FitsError::NonFinite {
-            location: format!("{}[HDU 0]", fixture("nan.fits").display()),
-            count: 3,
-            x: 5,
-            y: 2,
-        }
+        note.unwrap(),
+        format!(
+            "{}[HDU 0]: 3 blank (NaN or infinite) pixels repaired with the median of finite neighbours, the first at x=5, y=2 (0-based)",
+            path.display()
+        )
     );
-    assert!(
-        msg.contains("3 pixels are NaN or infinite (blank), the first at x=5, y=2 (0-based)"),
-        "{msg}"
-    );
+    // On the plane 1000 + 10x + 0.5y the median of 8 neighbours is the
+    // centre's value; the corner's 3 neighbours give that of (30, 23).
+    assert_eq!(f.image[[2, 5]], pattern(5, 2) as f32);
+    assert_eq!(f.image[[20, 10]], pattern(10, 20) as f32);
+    assert_eq!(f.image[[23, 31]], pattern(30, 23) as f32);
+    assert_eq!(f.image[[2, 6]], pattern(6, 2) as f32);
+    // Mostly blank frames are refused: tests/fits_validate.rs.
 }
 
 #[test]

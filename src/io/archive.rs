@@ -13,7 +13,8 @@
 //! a message naming it, and a frame that cannot be read (NaN pixels, a bad
 //! key) gives its message when it is read; the caller goes on with the next
 //! frame. Only a path that does not exist at all, or a glob matching
-//! nothing, is an error.
+//! nothing, is an error. A frame with a few blank (NaN) pixels is read with
+//! them repaired, and [`Archive::read_noted`] says so.
 
 use crate::core::frame::Frame;
 use crate::io::fits::{FitsError, FitsReader};
@@ -238,6 +239,12 @@ impl Archive {
     /// Reads frame `k` of the archive. Its `meta.source` names the file and
     /// HDU; the error message names them too.
     pub fn read(&mut self, k: usize) -> Result<Frame, FitsError> {
+        self.read_noted(k).map(|(f, _)| f)
+    }
+
+    /// [`Archive::read`], with the frame's own problem if it had one that
+    /// was repaired (blank pixels; see [`FitsReader::read_frame_noted`]).
+    pub fn read_noted(&mut self, k: usize) -> Result<(Frame, Option<String>), FitsError> {
         let Some(entry) = self.entries.get(k).cloned() else {
             return Err(FitsError::NoSuchFrame {
                 file: "archive".into(),
@@ -249,7 +256,7 @@ impl Archive {
             Some((p, r)) if p == entry.file => (p, r),
             _ => (entry.file.clone(), FitsReader::open(&entry.file)?),
         };
-        let frame = reader.read_frame(entry.frame);
+        let frame = reader.read_frame_noted(entry.frame);
         self.open = Some((file, reader));
         frame
     }

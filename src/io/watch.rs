@@ -6,8 +6,9 @@
 //! since the previous poll *and* cfitsio reads all of it without running
 //! out of bytes ([`FitsError::Truncated`]). A file still growing, or cut
 //! short, is looked at again on the next poll; any other problem (not
-//! FITS, NaN pixels, a bad key) is reported once, naming the file, and the
-//! file is not looked at again. Files are taken in name order within a
+//! FITS, mostly NaN pixels, a bad key) is reported once, naming the file,
+//! and the file is not looked at again. A frame with a few NaN pixels
+//! arrives repaired, followed by a problem saying so. Files are taken in name order within a
 //! poll, each once.
 
 use crate::core::frame::Frame;
@@ -91,10 +92,13 @@ impl Watcher {
                 Ok(frames) => {
                     self.take(&path);
                     for f in frames {
-                        out.push(match f {
-                            Ok(f) => Arrival::Frame(Box::new(f)),
-                            Err(e) => Arrival::Problem(e.to_string()),
-                        });
+                        match f {
+                            Ok((f, note)) => {
+                                out.push(Arrival::Frame(Box::new(f)));
+                                out.extend(note.map(Arrival::Problem));
+                            }
+                            Err(e) => out.push(Arrival::Problem(e.to_string())),
+                        }
                     }
                 }
             }
@@ -110,11 +114,13 @@ impl Watcher {
 
 /// Every frame of a file; `Err(Truncated)` if any part of it is missing,
 /// else the frames with their own problems.
-fn read_all(path: &Path) -> Result<Vec<Result<Frame, FitsError>>, FitsError> {
+type Noted = Result<(Frame, Option<String>), FitsError>;
+
+fn read_all(path: &Path) -> Result<Vec<Noted>, FitsError> {
     let mut r = FitsReader::open(path)?;
     let mut frames = Vec::with_capacity(r.len());
     for k in 0..r.len() {
-        match r.read_frame(k) {
+        match r.read_frame_noted(k) {
             Err(e @ FitsError::Truncated { .. }) => return Err(e),
             f => frames.push(f),
         }

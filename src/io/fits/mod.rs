@@ -29,6 +29,13 @@
 //! each) and the files written here (one frame with its fields). Any BITPIX
 //! is read as f32 with BZERO/BSCALE applied; tile-compressed HDUs and
 //! gzipped files are read transparently by cfitsio; tables are skipped.
+//! Before cfitsio sees a file every header is walked and checked in Rust
+//! (`validate`): a key that would crash cfitsio or size an allocation
+//! beyond the file or the reader's [`ReadOptions`] limits is an error
+//! naming the file, HDU and key. A few blank (NaN, infinite) pixels are
+//! repaired with the median of their finite neighbours and reported
+//! ([`FitsReader::read_frame_noted`]); a frame more than half blank is
+//! refused.
 //! Metadata come from the keys above when present (EXPOSURE is accepted for
 //! EXPTIME); an extension with INHERIT = T also sees the primary header's
 //! keys. Frame `k` of a cube has FRAMENUM + k as its index and
@@ -42,14 +49,17 @@
 //! [`FitsError::Truncated`] is also what a file still being written by a
 //! camera gives: a directory watcher can retry it.
 
+mod blank;
 mod keys;
 mod raw;
 mod read;
+mod validate;
 mod write;
 
 pub use keys::{HeaderKey, KeyValue};
 pub use raw::cfitsio_version;
 pub use read::{FitsReader, read_frame_keys, read_frames};
+pub use validate::ReadOptions;
 pub use write::{PixelType, WriteOptions, write_frame};
 
 use thiserror::Error;
@@ -114,13 +124,39 @@ pub enum FitsError {
     },
 
     #[error(
-        "{location}: {count} pixels are NaN or infinite (blank), the first at x={x}, y={y} (0-based)"
+        "{location}: {count} of {total} pixels are NaN or infinite (blank), more than {max_percent}% (a frame needs most of its pixels); the first at x={x}, y={y} (0-based)"
     )]
     NonFinite {
         location: String,
         count: usize,
+        total: usize,
+        max_percent: u32,
         x: usize,
         y: usize,
+    },
+
+    #[error("{location}: {reason}")]
+    Scaling { location: String, reason: String },
+
+    #[error("{file}[HDU {hdu}]: {what} is more than the reader's limit of {limit} pixels")]
+    OverLimit {
+        file: String,
+        hdu: usize,
+        what: String,
+        limit: usize,
+    },
+
+    #[error(
+        "{file}[HDU {hdu}]: tile {row} of column {column}: {count} elements at heap offset {offset} do not lie within the heap of {heap} bytes"
+    )]
+    BadTile {
+        file: String,
+        hdu: usize,
+        column: String,
+        row: u64,
+        count: i64,
+        offset: i64,
+        heap: u64,
     },
 
     #[error("{file}[HDU {hdu}]: key {key} = {found}: expected {expected}")]

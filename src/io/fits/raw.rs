@@ -16,6 +16,9 @@ pub(super) const END_OF_FILE: i32 = 107;
 pub(super) const READ_ERROR: i32 = 108;
 pub(super) const NO_END: i32 = 210;
 pub(super) const UNKNOWN_REC: i32 = 252;
+/// A value does not fit the type asked for (BZERO/BSCALE scaling beyond f32).
+pub(super) const OVERFLOW_ERR: i32 = -11;
+pub(super) const NUM_OVERFLOW: i32 = 412;
 
 /// HDU type codes (fitsio.h).
 pub(super) const IMAGE_HDU: i32 = 0;
@@ -105,6 +108,111 @@ pub(super) struct Card {
 /// An open FITS file. Closed on drop; [`Handle::close`] reports errors.
 pub(super) struct Handle {
     ptr: *mut sys::fitsfile,
+    /// The bytes of a file opened in memory, with the pointer and size
+    /// cfitsio was given the addresses of (it keeps them while open).
+    _mem: Option<Box<MemFile>>,
+}
+
+struct MemFile {
+    _data: Vec<u8>,
+    ptr: *mut c_void,
+    size: usize,
+}
+
+// cfitsio's gzip reader (zlib/zcompress.c in the bundled sources), and the
+// C allocator it grows its buffer with.
+unsafe extern "C" {
+    fn uncompress2mem_from_mem(
+        inmemptr: *mut c_char,
+        inmemsize: usize,
+        buffptr: *mut *mut c_char,
+        buffsize: *mut usize,
+        mem_realloc: Option<unsafe extern "C" fn(*mut c_void, usize) -> *mut c_void>,
+        filesize: *mut usize,
+        status: *mut c_int,
+    ) -> c_int;
+    fn malloc(size: usize) -> *mut c_void;
+    fn realloc(p: *mut c_void, size: usize) -> *mut c_void;
+    fn free(p: *mut c_void);
+}
+
+thread_local! {
+    /// The most bytes [`gunzip`] lets cfitsio's buffer grow to.
+    static GUNZIP_CAP: std::cell::Cell<usize> = const { std::cell::Cell::new(0) };
+}
+
+/// cfitsio's realloc for [`gunzip`], refusing to grow past the cap (it
+/// frees the buffer then, which cfitsio no longer refers to once it gets
+/// NULL back).
+unsafe extern "C" fn capped_realloc(p: *mut c_void, size: usize) -> *mut c_void {
+    if size > GUNZIP_CAP.with(|c| c.get()) {
+        // SAFETY: `p` came from malloc/realloc below.
+        unsafe { free(p) };
+        return ptr::null_mut();
+    }
+    // SAFETY: `p` came from malloc/realloc.
+    unsafe { realloc(p, size) }
+}
+
+/// Unpacks a gzipped file in memory with cfitsio's own zlib, to at most
+/// `cap` bytes; `Ok(None)` when it would unpack to more.
+pub(super) fn gunzip(packed: &[u8], cap: usize) -> RawResult<Option<Vec<u8>>> {
+    // The gzip trailer's ISIZE (RFC 1952 §2.3.1) is the unpacked size
+    // modulo 2^32: a first guess for the buffer, never trusted.
+    let guess = packed
+        .len()
+        .checked_sub(4)
+        .and_then(|n| packed.get(n..))
+        .map(|t| u32::from_le_bytes([t[0], t[1], t[2], t[3]]) as usize)
+        .unwrap_or(0)
+        .clamp(28_800, cap.max(28_800));
+    // SAFETY: a plain allocation, freed below or by capped_realloc.
+    let mut buf = unsafe { malloc(guess) } as *mut c_char;
+    if buf.is_null() {
+        return Err(RawError {
+            status: 113,
+            text: format!("cannot allocate {guess} bytes"),
+        });
+    }
+    let mut size = guess;
+    let mut used = 0usize;
+    let mut status = 0;
+    GUNZIP_CAP.with(|c| c.set(cap));
+    // SAFETY: cfitsio only reads `packed` (the pointer is not written
+    // through), and grows `buf` only through capped_realloc.
+    unsafe {
+        uncompress2mem_from_mem(
+            packed.as_ptr() as *mut c_char,
+            packed.len(),
+            &mut buf,
+            &mut size,
+            Some(capped_realloc),
+            &mut used,
+            &mut status,
+        )
+    };
+    if buf.is_null() {
+        return Ok(None); // refused by capped_realloc, which freed it
+    }
+    let out = if status == 0 && used > cap {
+        // SAFETY: the buffer is ours again.
+        unsafe { free(buf as *mut c_void) };
+        return Ok(None);
+    } else if status == 0 && used <= size {
+        // SAFETY: cfitsio wrote `used` bytes into the buffer of `size`.
+        Some(unsafe { std::slice::from_raw_parts(buf as *const u8, used) }.to_vec())
+    } else {
+        None
+    };
+    // SAFETY: the buffer is ours again.
+    unsafe { free(buf as *mut c_void) };
+    match out {
+        Some(v) => Ok(Some(v)),
+        None => Err(RawError {
+            status,
+            text: "the gzip stream is corrupt".into(),
+        }),
+    }
 }
 
 // SAFETY: the bundled cfitsio is built reentrant; a handle is used by one
@@ -131,7 +239,50 @@ impl Handle {
                 text: "cfitsio returned no file".into(),
             });
         }
-        Ok(Self { ptr })
+        Ok(Self { ptr, _mem: None })
+    }
+
+    /// Opens the bytes of a FITS file held in memory, read-only.
+    pub fn open_memory(name: &str, data: Vec<u8>) -> RawResult<Self> {
+        let c = cstring(name)?;
+        let mut mem = Box::new(MemFile {
+            ptr: data.as_ptr() as *mut c_void,
+            size: data.len(),
+            _data: data,
+        });
+        let mut ptr = ptr::null_mut();
+        let mut status = 0;
+        // SAFETY: `mem` lives in the handle, at a fixed address, as long as
+        // the file is open; read-only mode never writes to or grows the
+        // buffer (no realloc function given).
+        unsafe {
+            sys::ffomem(
+                &mut ptr,
+                c.as_ptr(),
+                0,
+                &mut mem.ptr,
+                &mut mem.size,
+                0,
+                None,
+                &mut status,
+            )
+        };
+        if status != 0 && !ptr.is_null() {
+            let mut s2 = 0;
+            // SAFETY: cfitsio returned a pointer we own.
+            unsafe { sys::ffclos(ptr, &mut s2) };
+        }
+        check(status)?;
+        if ptr.is_null() {
+            return Err(RawError {
+                status: 0,
+                text: "cfitsio returned no file".into(),
+            });
+        }
+        Ok(Self {
+            ptr,
+            _mem: Some(mem),
+        })
     }
 
     /// Creates a new, empty file, replacing an existing one (cfitsio's `!`).
@@ -148,7 +299,7 @@ impl Handle {
                 text: "cfitsio returned no file".into(),
             });
         }
-        Ok(Self { ptr })
+        Ok(Self { ptr, _mem: None })
     }
 
     /// Flushes and closes the file, reporting any error.
@@ -158,16 +309,6 @@ impl Handle {
         unsafe { sys::ffclos(self.ptr, &mut status) };
         self.ptr = ptr::null_mut();
         check(status)
-    }
-
-    /// Number of HDUs in the file.
-    pub fn num_hdus(&mut self) -> RawResult<usize> {
-        let mut n: c_int = 0;
-        let mut status = 0;
-        // SAFETY: live handle, valid out-pointers.
-        unsafe { sys::ffthdu(self.ptr, &mut n, &mut status) };
-        check(status)?;
-        Ok(n.max(0) as usize)
     }
 
     /// Moves to HDU `hdu` (0-based, 0 = primary) and returns its type
@@ -230,6 +371,15 @@ impl Handle {
         };
         check(status)?;
         Ok(out)
+    }
+
+    /// Sets the scaling cfitsio applies to the current HDU's pixels
+    /// (its BSCALE/BZERO until moved again).
+    pub fn set_scaling(&mut self, scale: f64, zero: f64) -> RawResult<()> {
+        let mut status = 0;
+        // SAFETY: live handle.
+        unsafe { sys::ffpscl(self.ptr, scale, zero, &mut status) };
+        check(status)
     }
 
     /// All keyword cards of the current header, in order.

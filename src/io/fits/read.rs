@@ -5,7 +5,8 @@
 
 use super::keys::{self, HeaderKey, KeyValue};
 use super::raw::{self, Card, Handle, RawError};
-use super::{FitsError, MAX_FRAME_PIXELS, MIN_FRAME_SIZE};
+use super::validate::{self, HduInfo, ReadOptions};
+use super::{FitsError, MIN_FRAME_SIZE};
 use crate::core::frame::{Frame, FrameMeta, Point, StarField};
 use ndarray::Array2;
 use num_complex::Complex32;
@@ -30,6 +31,9 @@ pub struct FitsReader {
     file: String,
     hdus: usize,
     slots: Vec<Slot>,
+    opts: ReadOptions,
+    /// What the header walk found in each HDU (see `validate`).
+    info: Vec<HduInfo>,
 }
 
 impl std::fmt::Debug for FitsReader {
@@ -60,9 +64,17 @@ impl FitsReader {
     /// Opens a file and finds its frames. Fails on anything that is not a
     /// readable FITS file with at least one frame-sized 2-D image or cube.
     pub fn open(path: impl AsRef<Path>) -> Result<Self, FitsError> {
+        Self::open_with(path, &ReadOptions::default())
+    }
+
+    /// [`FitsReader::open`] with the reader's limits given.
+    ///
+    /// Every header of the file is walked and checked in Rust first (see
+    /// `validate`); only a file that passes is handed to cfitsio.
+    pub fn open_with(path: impl AsRef<Path>, opts: &ReadOptions) -> Result<Self, FitsError> {
         let path = path.as_ref();
         let file = path.display().to_string();
-        precheck(path, &file)?;
+        let packing = precheck(path, &file)?;
         let cpath = path.to_str().ok_or_else(|| FitsError::Unreadable {
             file: file.clone(),
             reason: "the path is not valid UTF-8, which cfitsio needs".into(),
@@ -73,15 +85,32 @@ impl FitsReader {
                 reason: "cfitsio reads '[' in a file name as an HDU or filter selector".into(),
             });
         }
-        let mut handle = Handle::open_readonly(cpath).map_err(|e| open_error(&file, e))?;
-        let hdus = handle
-            .num_hdus()
-            .map_err(|e| data_error(&file, &file, "counting the HDUs", e))?;
+        let unreadable = |e: std::io::Error| FitsError::Unreadable {
+            file: file.clone(),
+            reason: e.to_string(),
+        };
+        let (handle, info) = match packing {
+            Packing::Plain => {
+                let mut f = std::fs::File::open(path).map_err(unreadable)?;
+                let info = validate::walk(&mut f, &file, opts)?;
+                let h = Handle::open_readonly(cpath).map_err(|e| open_error(&file, e))?;
+                (h, info)
+            }
+            Packing::Gzip => {
+                let bytes = gunzip(path, &file, opts)?;
+                let info = validate::walk(&mut bytes.as_slice(), &file, opts)?;
+                let h = Handle::open_memory(cpath, bytes).map_err(|e| open_error(&file, e))?;
+                (h, info)
+            }
+        };
+        let hdus = info.len();
         let mut reader = Self {
             handle,
             file,
             hdus,
             slots: Vec::new(),
+            opts: opts.clone(),
+            info,
         };
         reader.scan()?;
         if reader.slots.is_empty() {
@@ -119,10 +148,19 @@ impl FitsReader {
             if kind != raw::IMAGE_HDU {
                 continue; // tables: not frames
             }
-            let (_bitpix, mut dims) = self
+            let (bitpix, mut dims) = self
                 .handle
                 .image_param()
                 .map_err(|e| data_error(&self.file, &loc, "reading the image size", e))?;
+            // cfitsio must see the image the header walk checked.
+            let walked = self.info.get(hdu).map(|i| i.dims.as_slice()).unwrap_or(&[]);
+            if dims.len() != walked.len() || dims.iter().zip(walked).any(|(&a, &b)| a as u64 != b) {
+                return Err(FitsError::Library {
+                    location: loc,
+                    action: "reading the image size".into(),
+                    reason: format!("cfitsio reads {dims:?} where the header declares {walked:?}"),
+                });
+            }
             // Degenerate trailing axes (NAXIS4 = 1, as some software
             // writes) do not change the pixel order: drop them.
             while dims.len() > 3 && dims.last() == Some(&1) {
@@ -177,16 +215,23 @@ impl FitsReader {
                     min: MIN_FRAME_SIZE,
                 });
             }
-            if nx.saturating_mul(ny) > MAX_FRAME_PIXELS {
+            if nx.saturating_mul(ny) > self.opts.max_pixels {
                 return Err(FitsError::TooLarge {
                     file: self.file.clone(),
                     hdu,
                     nx,
                     ny,
-                    max: MAX_FRAME_PIXELS,
+                    max: self.opts.max_pixels,
                 });
             }
-            let planes = dims.get(2).map(|&n| n as usize);
+            let mut planes = dims.get(2).map(|&n| n as usize);
+            // A cube the file ends in: its planes up to the end, and the
+            // first one missing (which reads as truncated), not the planes
+            // the header declares (NAXIS3 = 2^32 in a small file).
+            if let (Some(n), Some(bytes)) = (planes, self.info.get(hdu).and_then(|i| i.present)) {
+                let plane = (nx * ny * (bitpix.unsigned_abs() as usize / 8)).max(1) as u64;
+                planes = Some(n.min((bytes / plane) as usize + 1));
+            }
             last_frame_hdu = Some((hdu, planes.is_some()));
             match planes {
                 None => self.slots.push(Slot {
@@ -257,8 +302,17 @@ impl FitsReader {
     }
 
     /// Reads frame `k` (0-based, in file order) with its metadata and, for
-    /// files written by smfcouple, its star fields.
+    /// files written by smfcouple, its star fields. A few blank (NaN or
+    /// infinite) pixels are repaired (see [`FitsReader::read_frame_noted`]).
     pub fn read_frame(&mut self, k: usize) -> Result<Frame, FitsError> {
+        self.read_frame_noted(k).map(|(f, _)| f)
+    }
+
+    /// [`FitsReader::read_frame`], with a message about the blank pixels
+    /// repaired, if any (the frame's problem to report): each took the
+    /// median of its finite neighbours. More than the reader's
+    /// `max_blank_fraction` of blank pixels is an error.
+    pub fn read_frame_noted(&mut self, k: usize) -> Result<(Frame, Option<String>), FitsError> {
         let slot = self.slot(k)?;
         let cards = self.frame_cards(slot.hdu)?;
         let location = match (slot.plane, slot.hdu) {
@@ -268,11 +322,14 @@ impl FitsReader {
         };
         let n = slot.nx * slot.ny;
         let first = 1 + (slot.plane.unwrap_or(0) * n) as u64;
-        let pixels = self
+        let mut pixels = self
             .handle
             .read_f32(first, n)
-            .map_err(|e| data_error(&self.file, &location, "reading the pixels", e))?;
-        check_finite(&pixels, slot.nx, &location)?;
+            .map_err(|e| pixel_error(&self.file, &location, e))?;
+        if first_blank(&pixels).is_some() {
+            self.check_scaled_blanks(&cards, &pixels, first, &location)?;
+        }
+        let note = repair_blanks(&mut pixels, slot.nx, slot.ny, &location, &self.opts)?;
         let image =
             Array2::from_shape_vec((slot.ny, slot.nx), pixels).map_err(|e| FitsError::Library {
                 location: location.clone(),
@@ -290,11 +347,61 @@ impl FitsReader {
         for &hdu in &slot.fields {
             fields.push(self.read_field(hdu)?);
         }
-        Ok(Frame {
-            meta,
-            image,
-            fields,
-        })
+        Ok((
+            Frame {
+                meta,
+                image,
+                fields,
+            },
+            note,
+        ))
+    }
+
+    /// Blank pixels that are finite before BZERO/BSCALE: the scaling takes
+    /// them beyond f32, and the frame is refused naming it.
+    fn check_scaled_blanks(
+        &mut self,
+        cards: &[Card],
+        scaled: &[f32],
+        first: u64,
+        location: &str,
+    ) -> Result<(), FitsError> {
+        let num = |k: &str| {
+            keys::find(cards, k).and_then(|c| match keys::parse_value(&c.value) {
+                Some(KeyValue::F64(v)) => Some(v),
+                Some(KeyValue::I64(v)) => Some(v as f64),
+                _ => None,
+            })
+        };
+        let (bscale, bzero) = (num("BSCALE").unwrap_or(1.0), num("BZERO").unwrap_or(0.0));
+        if bscale == 1.0 && bzero == 0.0 {
+            return Ok(());
+        }
+        let unscaled = self
+            .handle
+            .set_scaling(1.0, 0.0)
+            .and_then(|_| self.handle.read_f32(first, scaled.len()));
+        self.handle
+            .set_scaling(bscale, bzero)
+            .map_err(|e| data_error(&self.file, location, "restoring the scaling", e))?;
+        let made = match unscaled {
+            Ok(raw) => raw
+                .iter()
+                .zip(scaled)
+                .filter(|(r, s)| r.is_finite() && !s.is_finite())
+                .count(),
+            // The raw values themselves overflow f32 (BITPIX −64).
+            Err(_) => 0,
+        };
+        if made > 0 {
+            return Err(FitsError::Scaling {
+                location: location.into(),
+                reason: format!(
+                    "BSCALE = {bscale}, BZERO = {bzero} take {made} finite pixel values beyond the range of a 32-bit float"
+                ),
+            });
+        }
+        Ok(())
     }
 
     fn read_field(&mut self, hdu: usize) -> Result<StarField, FitsError> {
@@ -319,7 +426,7 @@ impl FitsReader {
             )));
         }
         let (nx, ny) = (dims[0] as usize, dims[1] as usize);
-        if nx.saturating_mul(ny) > MAX_FRAME_PIXELS {
+        if nx.saturating_mul(ny).saturating_mul(2) > self.opts.max_pixels {
             return Err(bad(format!(
                 "{nx}×{ny} samples, more than a frame can have"
             )));
@@ -339,9 +446,16 @@ impl FitsReader {
         let data = self
             .handle
             .read_f32(1, 2 * n)
-            .map_err(|e| data_error(&self.file, &loc, "reading the field", e))?;
-        check_finite(&data[..n], nx, &format!("{loc} (real part)"))?;
-        check_finite(&data[n..], nx, &format!("{loc} (imaginary part)"))?;
+            .map_err(|e| pixel_error(&self.file, &loc, e))?;
+        for (part, name) in [(&data[..n], "real"), (&data[n..], "imaginary")] {
+            if let Some((i, count)) = first_blank(part) {
+                return Err(bad(format!(
+                    "{count} samples of the {name} part are NaN or infinite, the first at x={}, y={} (0-based)",
+                    i % nx.max(1),
+                    i / nx.max(1)
+                )));
+            }
+        }
         let field = Array2::from_shape_fn((ny, nx), |(y, x)| {
             Complex32::new(data[y * nx + x], data[n + y * nx + x])
         });
@@ -361,9 +475,17 @@ fn hdu_loc(file: &str, hdu: usize) -> String {
     format!("{file}[HDU {hdu}]")
 }
 
+/// How a file's bytes are stored.
+enum Packing {
+    Plain,
+    /// gzip (RFC 1952): unpacked in memory, then walked and given to
+    /// cfitsio from there.
+    Gzip,
+}
+
 /// Checks what cfitsio reports badly (a missing file, a text file, a
 /// header cut short) before handing the path over.
-fn precheck(path: &Path, file: &str) -> Result<(), FitsError> {
+fn precheck(path: &Path, file: &str) -> Result<Packing, FitsError> {
     let meta = std::fs::metadata(path).map_err(|e| match e.kind() {
         std::io::ErrorKind::NotFound => FitsError::Missing { file: file.into() },
         _ => FitsError::Unreadable {
@@ -390,9 +512,16 @@ fn precheck(path: &Path, file: &str) -> Result<(), FitsError> {
             reason: "the file is empty".into(),
         });
     }
-    // gzip and Unix compress: cfitsio unpacks them itself.
-    if head.starts_with(&[0x1f, 0x8b]) || head.starts_with(&[0x1f, 0x9d]) {
-        return Ok(());
+    if head.starts_with(&[0x1f, 0x8b]) {
+        return Ok(Packing::Gzip);
+    }
+    // cfitsio would unpack Unix compress (and pkzip) itself, where the
+    // headers cannot be checked before it reads them.
+    if head.starts_with(&[0x1f, 0x9d]) || head.starts_with(b"PK\x03\x04") {
+        return Err(FitsError::Unreadable {
+            file: file.into(),
+            reason: "a Unix-compressed or zip file: unpack it (or gzip it) first".into(),
+        });
     }
     if !head.starts_with(b"SIMPLE  =") {
         let shown: String = head
@@ -417,7 +546,55 @@ fn precheck(path: &Path, file: &str) -> Result<(), FitsError> {
             reason: format!("{} bytes, less than one 2880-byte header block", meta.len()),
         });
     }
-    Ok(())
+    Ok(Packing::Plain)
+}
+
+/// A gzipped file's bytes, unpacked to at most the reader's limit.
+fn gunzip(path: &Path, file: &str, opts: &ReadOptions) -> Result<Vec<u8>, FitsError> {
+    let cap = usize::try_from(opts.max_unpacked_bytes).unwrap_or(usize::MAX);
+    let too_big = || FitsError::Unreadable {
+        file: file.into(),
+        reason: format!(
+            "it unpacks to more than {} bytes, the reader's limit",
+            opts.max_unpacked_bytes
+        ),
+    };
+    let packed_len =
+        std::fs::metadata(path)
+            .map(|m| m.len())
+            .map_err(|e| FitsError::Unreadable {
+                file: file.into(),
+                reason: e.to_string(),
+            })?;
+    if packed_len > opts.max_unpacked_bytes {
+        return Err(too_big());
+    }
+    let packed = std::fs::read(path).map_err(|e| FitsError::Unreadable {
+        file: file.into(),
+        reason: e.to_string(),
+    })?;
+    let bytes = raw::gunzip(&packed, cap)
+        .map_err(|e| FitsError::NotFits {
+            file: file.into(),
+            reason: format!("gzip: {}", e.text),
+        })?
+        .ok_or_else(too_big)?;
+    if !bytes.starts_with(b"SIMPLE  =") {
+        return Err(FitsError::NotFits {
+            file: file.into(),
+            reason: "it unpacks to something other than a FITS file (no \"SIMPLE  =\" card)".into(),
+        });
+    }
+    if (bytes.len() as u64) < validate::BLOCK {
+        return Err(FitsError::Truncated {
+            file: file.into(),
+            reason: format!(
+                "it unpacks to {} bytes, less than one 2880-byte header block",
+                bytes.len()
+            ),
+        });
+    }
+    Ok(bytes)
 }
 
 /// cfitsio's failure to open a file that passed the precheck.
@@ -457,18 +634,57 @@ fn data_error(file: &str, location: &str, action: &str, e: RawError) -> FitsErro
     }
 }
 
-/// Fails on NaN/Inf pixels, naming how many and the first (0-based x, y).
-fn check_finite(pixels: &[f32], nx: usize, location: &str) -> Result<(), FitsError> {
-    let mut bad = pixels.iter().enumerate().filter(|(_, v)| !v.is_finite());
-    if let Some((first, _)) = bad.next() {
+/// The first non-finite value's index and how many there are.
+fn first_blank(values: &[f32]) -> Option<(usize, usize)> {
+    let first = values.iter().position(|v| !v.is_finite())?;
+    Some((first, values.iter().filter(|v| !v.is_finite()).count()))
+}
+
+/// Repairs a frame's blank (NaN or infinite) pixels, or refuses the frame
+/// when more than `max_blank_fraction` of them are blank; the message
+/// says how many were repaired and where the first one is.
+fn repair_blanks(
+    pixels: &mut [f32],
+    nx: usize,
+    ny: usize,
+    location: &str,
+    opts: &ReadOptions,
+) -> Result<Option<String>, FitsError> {
+    let Some((first, count)) = first_blank(pixels) else {
+        return Ok(None);
+    };
+    let (x, y) = (first % nx.max(1), first / nx.max(1));
+    let frac = opts.max_blank_fraction.clamp(0.0, 1.0);
+    if count as f64 > frac * pixels.len() as f64 || count == pixels.len() {
         return Err(FitsError::NonFinite {
             location: location.into(),
-            count: 1 + bad.count(),
-            x: first % nx.max(1),
-            y: first / nx.max(1),
+            count,
+            total: pixels.len(),
+            max_percent: (frac * 100.0).round() as u32,
+            x,
+            y,
         });
     }
-    Ok(())
+    let fixed = super::blank::repair(pixels, nx, ny);
+    Ok(Some(format!(
+        "{location}: {fixed} blank (NaN or infinite) pixel{} repaired with the median of finite neighbours, the first at x={x}, y={y} (0-based)",
+        if fixed == 1 { "" } else { "s" }
+    )))
+}
+
+/// cfitsio's failure reading pixels: a scaling (BZERO/BSCALE) that takes a
+/// value beyond f32 is refused by name; the rest as [`data_error`].
+fn pixel_error(file: &str, location: &str, e: RawError) -> FitsError {
+    match e.status {
+        raw::OVERFLOW_ERR | raw::NUM_OVERFLOW => FitsError::Scaling {
+            location: location.into(),
+            reason: format!(
+                "BZERO/BSCALE scale pixel values beyond the range of a 32-bit float ({})",
+                e.text
+            ),
+        },
+        _ => data_error(file, location, "reading the pixels", e),
+    }
 }
 
 fn is_field(cards: &[Card]) -> bool {
