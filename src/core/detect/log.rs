@@ -20,6 +20,11 @@
 //!   image border and the first and last σ can hold peaks), strictly above
 //!   the threshold, sorted by descending response (stable, ties in C order of
 //!   the (row, col, σ) cube); a constant cube has none.
+//! - except on plateaus: where the image is constant over a voxel's whole
+//!   kernel window its response is taken as the exact LoG of a constant,
+//!   zero, not scipy's residue of truncated kernels (module `flat`); a
+//!   constant image has no blobs. A frame with noise never has such a
+//!   window, so this changes nothing there.
 //! - pruning: for each pair closer than 2·√2·σ_max, the overlap of the two
 //!   discs of radius √2σ (a fraction of the smaller disc, with the larger
 //!   radius normalised to 1, in skimage's mixed float32/float64 arithmetic);
@@ -813,6 +818,11 @@ pub fn blob_log(image: &Image, params: &LogParams) -> Result<Vec<LogPeak>, Detec
     let (ny, nx) = image.dim();
     let pixels = super::row_major(image);
     let img: &[f32] = &pixels;
+    // The LoG of a constant is zero: no blobs (see `flat`).
+    if super::flat::is_constant(img) {
+        return Ok(Vec::new());
+    }
+    let flat = super::flat::Flat::new(img, nx, ny);
     let sigmas = params.sigmas();
     // max |pixel|: on finite floats the order of |v|'s bits is that of |v|
     // (a form that vectorises).
@@ -856,6 +866,7 @@ pub fn blob_log(image: &Image, params: &LogParams) -> Result<Vec<LogPeak>, Detec
             let peaks: Vec<_> = sc
                 .candidates
                 .into_iter()
+                .filter(|&c| !ctx.on_plateau(&flat, c, |s, y, x| p.at(s, y, x)))
                 .filter_map(|c| ctx.settle(c, |s, y, x| p.at(s, y, x)))
                 .collect();
             let first = (p.lo == 0).then(|| p.at(0, 0, 0));
@@ -873,9 +884,11 @@ pub fn blob_log(image: &Image, params: &LogParams) -> Result<Vec<LogPeak>, Detec
         (peaks, hi - first <= 2.0 * tol && first - lo <= 2.0 * tol)
     } else {
         let cube = scale_space_with::<f32>(image, &sigmas);
+        let at = |s: usize, y: usize, x: usize| cube[s][y * nx + x];
         let peaks: Vec<_> = candidates(&cube, nx, ny, floor, 2.0 * tol)
             .into_iter()
-            .filter_map(|c| ctx.settle(c, |s, y, x| cube[s][y * nx + x]))
+            .filter(|&c| !ctx.on_plateau(&flat, c, at))
+            .filter_map(|c| ctx.settle(c, at))
             .collect();
         let first = cube[0][0];
         let constant = !cube
@@ -907,6 +920,21 @@ struct Settle<'a> {
 }
 
 impl Settle<'_> {
+    /// Whether a candidate lies on a plateau of the image (its kernel
+    /// window constant, see `flat`): its exact response is then zero.
+    fn on_plateau(
+        &self,
+        flat: &super::flat::Flat,
+        (y, x, s, v): (usize, usize, usize, f32),
+        at: impl Fn(usize, usize, usize) -> f32,
+    ) -> bool {
+        let tied = (x + 1 < self.nx && at(s, y, x + 1) == v)
+            || (x > 0 && at(s, y, x - 1) == v)
+            || (y + 1 < self.ny && at(s, y + 1, x) == v)
+            || (y > 0 && at(s, y - 1, x) == v);
+        flat.is_plateau(y, x, self.kernels[s].r, tied)
+    }
+
     fn exact(&self, s: usize, y0: usize, y1: usize, x0: usize, x1: usize) -> Vec<f32> {
         let sg = self.sigmas[s];
         exact_block(
@@ -1168,6 +1196,11 @@ pub fn blob_log_exact(image: &Image, params: &LogParams) -> Result<Vec<LogPeak>,
     params.validate()?;
     check_image(image)?;
     let (ny, nx) = image.dim();
+    let pixels = super::row_major(image);
+    if super::flat::is_constant(&pixels) {
+        return Ok(Vec::new());
+    }
+    let flat = super::flat::Flat::new(&pixels, nx, ny);
     let sigmas = params.sigmas();
     let cube = scale_space(image, &sigmas);
     let mut thr = params.threshold as f32;
@@ -1180,7 +1213,17 @@ pub fn blob_log_exact(image: &Image, params: &LogParams) -> Result<Vec<LogPeak>,
     }
     // The voxels equal to their 3×3×3 neighbourhood maximum ('nearest'
     // edges) and strictly above the threshold: no neighbour above v + 0.
-    let peaks = candidates(&cube, nx, ny, thr, 0.0);
+    let mut peaks = candidates(&cube, nx, ny, thr, 0.0);
+    // Plateau voxels have a LoG of zero (see `flat`).
+    let radii: Vec<usize> = sigmas.iter().map(|&s| Kernels::new(s).r).collect();
+    peaks.retain(|&(y, x, s, v)| {
+        let p = &cube[s];
+        let tied = (x + 1 < nx && p[y * nx + x + 1] == v)
+            || (x > 0 && p[y * nx + x - 1] == v)
+            || (y + 1 < ny && p[(y + 1) * nx + x] == v)
+            || (y > 0 && p[(y - 1) * nx + x] == v);
+        !flat.is_plateau(y, x, radii[s], tied)
+    });
     if peaks.is_empty() {
         return Ok(Vec::new());
     }

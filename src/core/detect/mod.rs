@@ -13,6 +13,7 @@
 
 pub mod blob;
 mod fastspace;
+mod flat;
 pub mod hotpix;
 pub mod log;
 pub mod roi;
