@@ -385,11 +385,14 @@ fn mutated_files_neither_crash_nor_exhaust_the_reader() {
                 out.status
             ));
         }
+        // libtest may print "test fuzz_batch ... " before the first line.
+        let mut summaries = 0;
         for l in stdout.lines() {
-            if let Some(p) = l.strip_prefix("PANIC ") {
+            if let Some((_, p)) = l.split_once("PANIC ") {
                 failures.push(format!("panic in {p}"));
             }
-            if let Some(s) = l.strip_prefix("SUMMARY ") {
+            if let Some((_, s)) = l.split_once("SUMMARY ") {
+                summaries += 1;
                 let field = |k: &str| {
                     s.split_whitespace()
                         .find_map(|w| w.strip_prefix(k))
@@ -404,6 +407,9 @@ fn mutated_files_neither_crash_nor_exhaust_the_reader() {
                     slowest = (ms, case);
                 }
             }
+        }
+        if out.status.success() && summaries != 1 {
+            failures.push(format!("batch {from}..{to} printed no summary"));
         }
         from = to;
     }

@@ -845,6 +845,14 @@ pub fn blob_log(image: &Image, params: &LogParams) -> Result<Vec<LogPeak>, Detec
         thr: params.threshold as f32,
         tol,
     };
+    // The tolerance grows with the largest |pixel|: a few huge values
+    // (1e30 among hundreds of ADU) make it dwarf the threshold, every voxel
+    // a candidate to settle in exact arithmetic, one by one. Past that
+    // point the exact cube computed once costs less: the same result, at a
+    // cost bounded by the image size.
+    if tol > 4.0 * ctx.thr.max(1.0) {
+        return blob_log_exact(image, params);
+    }
     let floor = ctx.thr - tol;
     // The peaks, and whether the cube is within 2·tol of constant.
     let (peaks, near_constant) = if super::fastspace::supported() {
