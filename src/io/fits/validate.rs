@@ -551,7 +551,7 @@ impl Tform {
         } else {
             t[..digits].parse::<u64>().ok()?
         };
-        let rest = t[digits..].as_bytes();
+        let rest = &t.as_bytes()[digits..];
         let code = *rest.first()?;
         let heap_type = match code {
             b'P' | b'Q' => Some(*rest.get(1)?),
@@ -842,7 +842,7 @@ fn check_compressed(
                 ));
             }
         }
-        "PLIO_1" if zbitpix < 0 || zbitpix > 32 => {
+        "PLIO_1" if !(0..=32).contains(&zbitpix) => {
             return Err(h.bad("ZBITPIX", &zbitpix.to_string(), "8, 16 or 32 for PLIO_1"));
         }
         _ => {}
