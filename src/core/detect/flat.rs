@@ -2,12 +2,14 @@
 //! holds one value has a Laplacian of Gaussian of exactly zero, so it is
 //! no blob.
 //!
-//! scipy's truncated kernels do not sum to exactly zero (the second
-//! derivative of a Gaussian cut at 4σ leaves about 3·10⁻⁴ of the central
-//! weight at σ = 1), so on a plateau (a flat or saturated frame, BSCALE = 0)
-//! its response is that residue times the plateau's level: constant over
-//! the plane, above the threshold once the level is high enough, and every
-//! voxel of the plane then equals its neighbourhood maximum. skimage
+//! scipy's truncated kernels do not sum to exactly zero (the sampled second
+//! derivative of a Gaussian cut at 4σ sums to −7·10⁻⁵ at σ = 1 and
+//! −1.9·10⁻⁴ at σ ≈ 2.1), so on a plateau (a flat or saturated frame,
+//! BSCALE = 0) the response is a residue times the plateau's level: 1.4·10⁻⁴
+//! to 1.7·10⁻³ per ADU over the default σ 1–6, i.e. up to 56 ADU at 32768
+//! and 112 ADU at 65535, above the 30 ADU threshold. It is constant over a
+//! plane, so every voxel of the plane with the largest residue equals its
+//! neighbourhood maximum. skimage
 //! reports each as a blob, and pruning them costs the square of their
 //! number. The windows are tested only for candidates with an equal
 //! neighbour in their plane (never the case on a frame with noise), with
