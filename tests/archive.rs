@@ -305,13 +305,21 @@ fn empty_directory() {
     assert_eq!(a.len(), 0);
     assert_eq!(a.problems().len(), 1);
     assert!(a.problems()[0].ends_with(": the directory holds no FITS file"));
-    let out = headless::execute(&Args {
+    // A run over it is refused, naming the directory and why.
+    let e = headless::execute(&Args {
         fits: Some(dir.path().to_str().unwrap().to_string()),
         ..Args::default()
     })
-    .unwrap();
-    assert_eq!(out.summary.summary.frames, 0);
-    assert_eq!(out.summary.problems, a.problems());
+    .unwrap_err()
+    .to_string();
+    assert_eq!(
+        e,
+        format!(
+            "{}: no FITS frame to run over ({})",
+            dir.path().display(),
+            a.problems()[0]
+        )
+    );
 }
 
 #[test]

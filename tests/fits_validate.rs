@@ -184,7 +184,7 @@ fn a_zero_tile_size_does_not_stop_an_archive_or_a_watcher() {
         .into_iter()
         .map(|a| match a {
             Arrival::Frame(f) => format!("frame {}", f.meta.source.unwrap()),
-            Arrival::Problem(p) => p,
+            Arrival::Problem(p) | Arrival::Repaired(p) => p,
         })
         .collect();
     assert_eq!(

@@ -242,3 +242,34 @@ fn headless_over_a_wall_clock_stage_server_holds() {
     assert_eq!(v["final_state"], "holding", "{v}");
     assert!(v["final_separation_mfd"].as_f64().unwrap() < 0.2, "{v}");
 }
+
+/// A recording with a frame carrying a few NaN pixels (a pipeline's
+/// bad-pixel mask): the frame is repaired and used, listed under
+/// `problems`, and not counted as lost.
+#[test]
+fn a_frame_with_a_few_nan_pixels_is_repaired_not_lost() {
+    use smfcouple::io::fits::{FitsReader, WriteOptions, write_frame};
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().to_str().unwrap();
+    let o = smf(&["simulate", "--frames", "12", "--out", out]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let path = dir.path().join("frame_00005.fits");
+    let mut f = FitsReader::open(&path).unwrap().read_frame(0).unwrap();
+    for (y, x) in [(3, 4), (100, 7), (200, 250)] {
+        f.image[[y, x]] = f32::NAN;
+    }
+    write_frame(&path, &f, &WriteOptions::default()).unwrap();
+    let o = smf(&["headless", "--fits", out, "--json"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(v["frames_processed"], 12, "{v}");
+    assert_eq!(v["frames_produced"], 12, "{v}");
+    assert_eq!(v["frames_dropped"], 0, "{v}");
+    let problems = v["problems"].as_array().unwrap();
+    assert_eq!(problems.len(), 1, "{v}");
+    let p = problems[0].as_str().unwrap();
+    assert!(
+        p.contains("frame_00005.fits") && p.contains("3 blank (NaN or infinite) pixels repaired"),
+        "{p}"
+    );
+}

@@ -153,9 +153,17 @@ fn idle_connections_never_lock_out_a_real_client() {
             }
         }
         println!("all 200 idle connections closed within {:?}", t0.elapsed());
-        // The good client was silent meanwhile, so it lost control; a new
-        // one is served at once.
+        // The good client goes; once the server has seen it go (however
+        // long a loaded machine takes), a new one is served at once.
         drop(st);
+        let t0 = Instant::now();
+        while s.controlled() {
+            assert!(
+                t0.elapsed() < DEADLINE,
+                "the server never saw the controller go"
+            );
+            tokio::time::sleep(Duration::from_millis(5)).await;
+        }
         let (st, waited) = good_client(addr).await;
         assert!(waited < Duration::from_secs(5), "{waited:?}");
         drop(st);

@@ -62,7 +62,7 @@ fn frames_written_while_watching_all_arrive_whole() {
         for a in watcher.poll() {
             match a {
                 Arrival::Frame(f) => got.push(*f),
-                Arrival::Problem(p) => panic!("unexpected problem: {p}"),
+                Arrival::Problem(p) | Arrival::Repaired(p) => panic!("unexpected problem: {p}"),
             }
         }
         let _ = polled_tx.send(());

@@ -421,6 +421,8 @@ pub fn execute_with(a: &Args, out: Keep) -> anyhow::Result<Outcome> {
     // Frames the source could not read are lost frames.
     let unreadable = rep.problems.len() as u64;
     problems.extend(rep.problems.iter().cloned());
+    // Repaired frames were used: listed among the problems, not lost.
+    problems.extend(rep.repairs.iter().cloned());
     let summary = RunSummary {
         summary: rep.summary.finish(rep.frames_dropped() + unreadable),
         problems,

@@ -24,6 +24,9 @@ pub enum Arrival {
     Frame(Box<Frame>),
     /// A file or frame that cannot be used, with the message naming it.
     Problem(String),
+    /// The frame just before was used after a repair (blank pixels filled),
+    /// with the message naming it.
+    Repaired(String),
 }
 
 /// Follows one directory.
@@ -95,7 +98,7 @@ impl Watcher {
                         match f {
                             Ok((f, note)) => {
                                 out.push(Arrival::Frame(Box::new(f)));
-                                out.extend(note.map(Arrival::Problem));
+                                out.extend(note.map(Arrival::Repaired));
                             }
                             Err(e) => out.push(Arrival::Problem(e.to_string())),
                         }

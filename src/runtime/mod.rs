@@ -321,6 +321,9 @@ pub struct RunReport {
     /// Frames the source could not read (file, HDU, what was wrong), in
     /// order; the run went on past them.
     pub problems: Vec<String>,
+    /// Frames used after a repair (blank pixels filled), with what was
+    /// done; they are not lost frames.
+    pub repairs: Vec<String>,
     pub final_phase: Phase,
     pub produced: u64,
     pub processed: u64,
@@ -370,8 +373,13 @@ pub struct Runtime {
 /// What the source passes to the core: a frame with the instant the
 /// source finished it, or a frame that could not be read.
 enum Timed {
-    Frame { frame: Frame, at: Instant },
+    Frame {
+        frame: Frame,
+        at: Instant,
+    },
     Problem(String),
+    /// The frame before was used after a repair (blank pixels filled).
+    Repaired(String),
 }
 
 /// The core's answer to the source for one frame.
@@ -405,6 +413,7 @@ struct StageReport {
 struct CoreReport {
     messages: Vec<Logged>,
     problems: Vec<String>,
+    repairs: Vec<String>,
     core_ms: Vec<(u64, f64)>,
     final_phase: Phase,
 }
@@ -617,6 +626,7 @@ impl Runtime {
                 reason: tele.reason,
                 messages: core.messages,
                 problems: core.problems,
+                repairs: core.repairs,
                 final_phase: core.final_phase,
                 produced: Counters::get(&c.produced),
                 processed: Counters::get(&c.processed),
@@ -703,6 +713,8 @@ fn source_loop(
     let mut refs = None;
     let mut arrived: std::collections::VecDeque<Arrival> = Default::default();
     let mut k = 0usize;
+    // The repair note of the archive frame just read, if it had one.
+    let mut repaired: Option<String> = None;
     while k < cfg.frames {
         if control.paused() {
             while control.paused() && !control.stopped() {
@@ -756,11 +768,14 @@ fn source_loop(
                 if k >= a.len() {
                     break;
                 }
-                match a.read(k) {
-                    Ok(frame) => Timed::Frame {
-                        frame,
-                        at: Instant::now(),
-                    },
+                match a.read_noted(k) {
+                    Ok((frame, note)) => {
+                        repaired = note;
+                        Timed::Frame {
+                            frame,
+                            at: Instant::now(),
+                        }
+                    }
                     Err(e) => Timed::Problem(e.to_string()),
                 }
             }
@@ -774,6 +789,7 @@ fn source_loop(
                         at: Instant::now(),
                     },
                     Some(Arrival::Problem(p)) => Timed::Problem(p),
+                    Some(Arrival::Repaired(p)) => Timed::Repaired(p),
                     None => {
                         std::thread::sleep(*poll);
                         continue;
@@ -784,11 +800,20 @@ fn source_loop(
         if matches!(item, Timed::Frame { .. }) {
             counters.produced.fetch_add(1, Ordering::SeqCst);
         }
+        // A repair note goes with the frame before it: not an item of its own.
+        let counts = !matches!(item, Timed::Repaired(_));
         // Back-pressure: wait for room, never drop.
         if frame_tx.blocking_send(item).is_err() {
             break;
         }
-        k += 1;
+        if let Some(n) = repaired.take()
+            && frame_tx.blocking_send(Timed::Repaired(n)).is_err()
+        {
+            break;
+        }
+        if counts {
+            k += 1;
+        }
     }
     rep
 }
@@ -855,6 +880,7 @@ async fn core_loop(
 ) -> CoreReport {
     let mut messages = Vec::new();
     let mut problems = Vec::new();
+    let mut repairs = Vec::new();
     let mut core_ms = Vec::new();
     let mut link_down: Option<String> = None;
     let mut last_frame = 0u64;
@@ -896,6 +922,18 @@ async fn core_loop(
                 let (frame, at) = match timed {
                     None => break,
                     Some(Timed::Frame { frame, at }) => (frame, at),
+                    Some(Timed::Repaired(p)) => {
+                        // The frame was used: reported, not counted as lost.
+                        messages.push(Logged {
+                            frame: last_frame,
+                            level: Level::Warn,
+                            text: p.clone(),
+                        });
+                        if repairs.len() < MAX_KEPT {
+                            repairs.push(p);
+                        }
+                        continue;
+                    }
                     Some(Timed::Problem(p)) => {
                         // Reported, and the run goes on with the next frame.
                         messages.push(Logged {
@@ -964,6 +1002,7 @@ async fn core_loop(
     CoreReport {
         messages,
         problems,
+        repairs,
         core_ms,
         final_phase: acq.phase().clone(),
     }
@@ -1091,6 +1130,7 @@ impl LinkState {
     }
 }
 
+#[allow(clippy::too_many_arguments)]
 async fn stage_loop<S: Stage>(
     mut stage: S,
     mut rx: mpsc::Receiver<StageRequest>,
@@ -1120,84 +1160,84 @@ async fn stage_loop<S: Stage>(
 
     loop {
         tokio::select! {
-                    biased;
-                    req = rx.recv() => {
-                        let Some(req) = req else { break };
-                        match req {
-                            StageRequest::Velocity(v, k, at, told) => {
-                                if !link.up {
-                                    // Never sent. Commands the core issued before
-                                    // it heard of the failure (frames in flight
-                                    // while a frozen server timed out) are not its
-                                    // fault; motion after it was told would be.
-                                    if v != Point::default() {
-                                        if told {
-                                            rep.commands_while_down += 1;
-                                        } else {
-                                            rep.commands_in_flight_dropped += 1;
-                                        }
-                                    }
-                                    continue;
-                                }
-                                if keep_timings {
-         rep.latencies_ms.push((k, at.elapsed().as_secs_f64() * 1e3));
+                           biased;
+                           req = rx.recv() => {
+                               let Some(req) = req else { break };
+                               match req {
+                                   StageRequest::Velocity(v, k, at, told) => {
+                                       if !link.up {
+                                           // Never sent. Commands the core issued before
+                                           // it heard of the failure (frames in flight
+                                           // while a frozen server timed out) are not its
+                                           // fault; motion after it was told would be.
+                                           if v != Point::default() {
+                                               if told {
+                                                   rep.commands_while_down += 1;
+                                               } else {
+                                                   rep.commands_in_flight_dropped += 1;
+                                               }
+                                           }
+                                           continue;
+                                       }
+                                       if keep_timings {
+                rep.latencies_ms.push((k, at.elapsed().as_secs_f64() * 1e3));
+               }
+                                       counters.stage_commands.fetch_add(1, Ordering::SeqCst);
+                                       if let Err(e) = stage.set_velocity(v).await {
+                                           link.down(e, &mut rep, &cmd_tx);
+                                           next_retry = Instant::now() + retry;
+                                       }
+                                   }
+                                   StageRequest::Stop(k, at) => {
+                                       if let Some(at) = at
+        && keep_timings
+        {
+        rep.latencies_ms.push((k, at.elapsed().as_secs_f64() * 1e3));
         }
-                                counters.stage_commands.fetch_add(1, Ordering::SeqCst);
-                                if let Err(e) = stage.set_velocity(v).await {
-                                    link.down(e, &mut rep, &cmd_tx);
-                                    next_retry = Instant::now() + retry;
-                                }
-                            }
-                            StageRequest::Stop(k, at) => {
-                                if let Some(at) = at {
-                                    if keep_timings {
-         rep.latencies_ms.push((k, at.elapsed().as_secs_f64() * 1e3));
-        }
-                                }
-                                counters.stage_commands.fetch_add(1, Ordering::SeqCst);
-                                if link.up && let Err(e) = stage.stop().await {
-                                    link.down(e, &mut rep, &cmd_tx);
-                                    next_retry = Instant::now() + retry;
-                                }
-                            }
-                            StageRequest::Position(t, reply) => {
-                                if !link.up && Instant::now() >= next_retry {
-                                    link.reconnect(&mut stage, &cmd_tx).await;
-                                    next_retry = Instant::now() + retry;
-                                }
-                                let p = if link.up {
-                                    match stage.position(t).await {
-                                        Ok(p) => {
-                                            link.known = Some(p);
-                                            Some(p)
-                                        }
-                                        Err(e) => {
-                                            link.down(e, &mut rep, &cmd_tx);
-                                            next_retry = Instant::now() + retry;
-                                            None
-                                        }
-                                    }
-                                } else {
-                                    None
-                                };
-                                link.check_outage(outage_limit, &cmd_tx);
-                                let _ = reply.send(p);
-                            }
-                        }
-                    }
-                    _ = hb.tick() => {
-                        if link.up {
-                            if let Err(e) = stage.heartbeat().await {
-                                link.down(e, &mut rep, &cmd_tx);
-                                next_retry = Instant::now() + retry;
-                            }
-                        } else if Instant::now() >= next_retry {
-                            link.reconnect(&mut stage, &cmd_tx).await;
-                            next_retry = Instant::now() + retry;
-                        }
-                        link.check_outage(outage_limit, &cmd_tx);
-                    }
-                }
+                                       counters.stage_commands.fetch_add(1, Ordering::SeqCst);
+                                       if link.up && let Err(e) = stage.stop().await {
+                                           link.down(e, &mut rep, &cmd_tx);
+                                           next_retry = Instant::now() + retry;
+                                       }
+                                   }
+                                   StageRequest::Position(t, reply) => {
+                                       if !link.up && Instant::now() >= next_retry {
+                                           link.reconnect(&mut stage, &cmd_tx).await;
+                                           next_retry = Instant::now() + retry;
+                                       }
+                                       let p = if link.up {
+                                           match stage.position(t).await {
+                                               Ok(p) => {
+                                                   link.known = Some(p);
+                                                   Some(p)
+                                               }
+                                               Err(e) => {
+                                                   link.down(e, &mut rep, &cmd_tx);
+                                                   next_retry = Instant::now() + retry;
+                                                   None
+                                               }
+                                           }
+                                       } else {
+                                           None
+                                       };
+                                       link.check_outage(outage_limit, &cmd_tx);
+                                       let _ = reply.send(p);
+                                   }
+                               }
+                           }
+                           _ = hb.tick() => {
+                               if link.up {
+                                   if let Err(e) = stage.heartbeat().await {
+                                       link.down(e, &mut rep, &cmd_tx);
+                                       next_retry = Instant::now() + retry;
+                                   }
+                               } else if Instant::now() >= next_retry {
+                                   link.reconnect(&mut stage, &cmd_tx).await;
+                                   next_retry = Instant::now() + retry;
+                               }
+                               link.check_outage(outage_limit, &cmd_tx);
+                           }
+                       }
     }
     if link.up {
         let _ = stage.stop().await;

@@ -98,7 +98,7 @@ impl Source {
                 for a in watcher.poll() {
                     match a {
                         Arrival::Frame(f) => frames.push(Arc::new(*f)),
-                        Arrival::Problem(p) => problems.push(p),
+                        Arrival::Problem(p) | Arrival::Repaired(p) => problems.push(p),
                     }
                 }
                 problems
