@@ -41,6 +41,7 @@ enum Command {
 }
 
 fn main() -> std::process::ExitCode {
+    fixed_mmap_threshold();
     let cli = Cli::parse();
     let result = match cli.command {
         None => commands::run::run(&commands::run::Args::default()),
@@ -80,5 +81,22 @@ fn say(line: String) {
     });
     if spawned.is_ok() {
         let _ = rx.recv_timeout(std::time::Duration::from_millis(300));
+    }
+}
+
+/// Fix glibc's mmap threshold at 1 MiB. By default glibc raises it each
+/// time a large block is freed, so frame-sized buffers (256–512 KiB) move
+/// from mmap into the heap one size at a time and a long run's resident
+/// memory climbs in steps (29.6 → 36.2 MB over 165,000 frames at 100 Hz).
+/// Setting it explicitly turns the adjustment off (mallopt(3)); at 1 MiB
+/// the frame buffers live in the heap from the first frames on (the run
+/// stayed at 22.5–23.2 MB), without the page faults a 128 KiB threshold
+/// costs on every frame.
+fn fixed_mmap_threshold() {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    // SAFETY: mallopt only sets an allocator parameter; called first thing
+    // in main, before any other thread exists.
+    unsafe {
+        libc::mallopt(libc::M_MMAP_THRESHOLD, 1 << 20);
     }
 }
