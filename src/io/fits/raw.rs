@@ -80,6 +80,24 @@ fn check(status: c_int) -> RawResult<()> {
     Err(RawError { status, text })
 }
 
+/// The result of a cfitsio open call: a handle it gave back alongside an
+/// error is closed, and a missing handle is an error.
+fn opened(ptr: *mut sys::fitsfile, status: c_int) -> RawResult<()> {
+    if status != 0 && !ptr.is_null() {
+        let mut s2 = 0;
+        // SAFETY: cfitsio returned a pointer we own.
+        unsafe { sys::ffclos(ptr, &mut s2) };
+    }
+    check(status)?;
+    if ptr.is_null() {
+        return Err(RawError {
+            status: 0,
+            text: "cfitsio returned no file".into(),
+        });
+    }
+    Ok(())
+}
+
 fn c_buf_to_string(buf: &[c_char]) -> String {
     let bytes: Vec<u8> = buf
         .iter()
@@ -227,18 +245,7 @@ impl Handle {
         let mut status = 0;
         // SAFETY: valid C string and out-pointers.
         unsafe { sys::ffopen(&mut ptr, c.as_ptr(), 0, &mut status) };
-        if status != 0 && !ptr.is_null() {
-            let mut s2 = 0;
-            // SAFETY: cfitsio returned a pointer we own.
-            unsafe { sys::ffclos(ptr, &mut s2) };
-        }
-        check(status)?;
-        if ptr.is_null() {
-            return Err(RawError {
-                status: 0,
-                text: "cfitsio returned no file".into(),
-            });
-        }
+        opened(ptr, status)?;
         Ok(Self { ptr, _mem: None })
     }
 
@@ -267,18 +274,7 @@ impl Handle {
                 &mut status,
             )
         };
-        if status != 0 && !ptr.is_null() {
-            let mut s2 = 0;
-            // SAFETY: cfitsio returned a pointer we own.
-            unsafe { sys::ffclos(ptr, &mut s2) };
-        }
-        check(status)?;
-        if ptr.is_null() {
-            return Err(RawError {
-                status: 0,
-                text: "cfitsio returned no file".into(),
-            });
-        }
+        opened(ptr, status)?;
         Ok(Self {
             ptr,
             _mem: Some(mem),
