@@ -152,6 +152,19 @@ fn the_json_summary_carries_every_state_change() {
         "holding is the frame the summary locks at"
     );
     assert!(v["reason"].is_null());
+    // The references lit for the hold are switched off at the end by
+    // default, and left lit when asked.
+    assert_eq!(v["references_lit_at_exit"], false);
+    let o = smf(&[
+        "headless",
+        "--frames",
+        "120",
+        "--json",
+        "--refs-at-exit",
+        "leave",
+    ]);
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(v["references_lit_at_exit"], true, "{}", stderr(&o));
 }
 
 /// SIGTERM (and SIGHUP) end a headless run with its summary, the stage

@@ -297,3 +297,57 @@ fn live_interface_skips_frames_but_the_recording_has_every_one() {
     let lines: Vec<&str> = csv_text.lines().skip(1).collect();
     assert_eq!(lines, csv(&expected));
 }
+
+/// The reference fibers are lit while the loop holds; when the run ends,
+/// by its last frame or from outside (the operator lost, a signal), they
+/// are left as `refs_at_exit` says, and the simulated plant really has them so.
+#[test]
+fn the_references_are_left_as_configured_when_the_run_ends() {
+    use smfcouple::runtime::RefsAtExit;
+    let holding = |refs_at_exit, stop_at: Option<u64>| {
+        let sim = Simulator::new(Scene::preset("single").unwrap(), 1).unwrap();
+        rt().block_on(async {
+            let run = Runtime::start(
+                Source::Simulator(Box::new(sim)),
+                RuntimeConfig {
+                    frames: 150,
+                    refs_at_exit,
+                    ..RuntimeConfig::default()
+                },
+            )
+            .await
+            .unwrap();
+            let mut view = run.display.clone();
+            if let Some(k) = stop_at {
+                // End it from outside once the loop holds, as a lost
+                // terminal does.
+                while view.changed().await.is_ok() {
+                    let v = view.borrow_and_update().clone();
+                    if let Some(v) = v
+                        && v.frame.meta.index >= k
+                    {
+                        assert!(v.snapshot.refs_on, "references lit while holding");
+                        run.control.stop_because("operator lost");
+                        break;
+                    }
+                }
+            }
+            let rep = run.finish().await.unwrap();
+            (rep.refs_at_exit, rep.rows.last().map(|r| r.state.clone()))
+        })
+    };
+    // The whole run: it ends holding, references lit until the end.
+    assert_eq!(
+        holding(RefsAtExit::Leave, None),
+        (Some(true), Some("holding".into()))
+    );
+    assert_eq!(
+        holding(RefsAtExit::Off, None),
+        (Some(false), Some("holding".into()))
+    );
+    // Ended from outside while holding.
+    let (off, _) = holding(RefsAtExit::Off, Some(120));
+    assert_eq!(off, Some(false));
+    let (left, _) = holding(RefsAtExit::Leave, Some(120));
+    assert_eq!(left, Some(true));
+}

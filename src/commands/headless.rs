@@ -91,6 +91,10 @@ pub struct Args {
     /// a shorter outage waits in the safe state and resumes.
     #[arg(long, default_value_t = 30.0)]
     pub link_outage_limit: f64,
+    /// What the reference fibers are left as when the run ends, however it
+    /// ends (last frame, quit, lost terminal, signal).
+    #[arg(long, value_enum, default_value_t = crate::runtime::RefsAtExit::Off)]
+    pub refs_at_exit: crate::runtime::RefsAtExit,
     /// Run over recorded frames (a FITS file, cube, multi-extension file,
     /// directory or glob) instead of the simulator; --scene then only
     /// gives the configuration the recording's own keys do not.
@@ -149,6 +153,7 @@ impl Default for Args {
             frame_period: None,
             stage_timeout_ms: 50,
             link_outage_limit: 30.0,
+            refs_at_exit: crate::runtime::RefsAtExit::Off,
         }
     }
 }
@@ -173,6 +178,10 @@ pub struct RunSummary {
     /// Why the run ended where it did (the final state's reason, or what
     /// ended it from outside); absent when it simply ran its frames.
     pub reason: Option<String>,
+    /// Whether the reference fibers were left lit (`--refs-at-exit`);
+    /// absent for a recording, whose references the run does not drive.
+    #[serde(default)]
+    pub references_lit_at_exit: Option<bool>,
 }
 
 /// What a headless run produced.
@@ -398,6 +407,7 @@ pub fn execute_with(a: &Args, out: Keep) -> anyhow::Result<Outcome> {
         keep_timings: false,
         print_events: out.print_events,
         link_outage_limit: a.link_outage_limit,
+        refs_at_exit: a.refs_at_exit,
         ..RuntimeConfig::default()
     };
     let rt = tokio::runtime::Builder::new_multi_thread()
@@ -437,6 +447,7 @@ pub fn execute_with(a: &Args, out: Keep) -> anyhow::Result<Outcome> {
             .reason
             .clone()
             .or_else(|| phase_reason(&rep.final_phase)),
+        references_lit_at_exit: rep.refs_at_exit,
     };
     Ok(Outcome {
         reason: rep

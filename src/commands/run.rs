@@ -47,6 +47,10 @@ pub struct Args {
     /// a shorter outage waits in the safe state and resumes.
     #[arg(long, default_value_t = 30.0)]
     pub link_outage_limit: f64,
+    /// What the reference fibers are left as when the run ends, however it
+    /// ends (last frame, quit, lost terminal, signal).
+    #[arg(long, value_enum, default_value_t = crate::runtime::RefsAtExit::Off)]
+    pub refs_at_exit: crate::runtime::RefsAtExit,
 }
 
 impl Default for Args {
@@ -61,6 +65,7 @@ impl Default for Args {
             stage: None,
             stage_timeout_ms: 50,
             link_outage_limit: 30.0,
+            refs_at_exit: crate::runtime::RefsAtExit::Off,
         }
     }
 }
@@ -126,6 +131,7 @@ pub fn run(a: &Args) -> anyhow::Result<()> {
         keep_timings: false,
         recorder,
         link_outage_limit: a.link_outage_limit,
+        refs_at_exit: a.refs_at_exit,
         ..RuntimeConfig::default()
     };
     let mfd = cfg.acquire.mfd;

@@ -188,6 +188,19 @@ pub struct RuntimeConfig {
     /// A stage link down longer than this, seconds, fails the run (a
     /// shorter outage never does: the loop waits in the safe state).
     pub link_outage_limit: f64,
+    /// What the reference fibers are left as when the run ends, whatever
+    /// ended it (the last frame, the operator, a lost terminal, a signal).
+    pub refs_at_exit: RefsAtExit,
+}
+
+/// The reference fibers' state once a run has ended.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, clap::ValueEnum)]
+pub enum RefsAtExit {
+    /// Switched off: their light never reaches the next observation.
+    #[default]
+    Off,
+    /// Left as the run had them (a quick restart finds them lit).
+    Leave,
 }
 
 impl Default for RuntimeConfig {
@@ -207,6 +220,7 @@ impl Default for RuntimeConfig {
             keep_timings: true,
             print_events: false,
             link_outage_limit: 30.0,
+            refs_at_exit: RefsAtExit::Off,
         }
     }
 }
@@ -347,6 +361,10 @@ pub struct RunReport {
     /// Motion commands of frames the core had processed before it heard
     /// of a failure, reaching the stage task after it: dropped, never sent.
     pub commands_in_flight_dropped: u64,
+    /// Whether the reference fibers were lit when the run let go of them
+    /// (after `RuntimeConfig::refs_at_exit`); `None` where the run drives
+    /// no references (a recording).
+    pub refs_at_exit: Option<bool>,
 }
 
 impl RunReport {
@@ -566,6 +584,12 @@ impl Runtime {
             }
         };
 
+        // The simulated plant's references are set by the run's end too.
+        let plant = match &src {
+            SourceKind::Sim(s) => Some(s.clone()),
+            _ => None,
+        };
+        let refs_at_exit = cfg.refs_at_exit;
         let source_cfg = SourceCfg {
             frames: cfg.frames,
             paced_hz: cfg.paced_hz,
@@ -619,6 +643,14 @@ impl Runtime {
             let stage = stage_task
                 .await
                 .map_err(|e| RuntimeError::Task("stage", e.to_string()))?;
+            // Every task has ended: nothing will light them again.
+            let refs_left = plant.map(|s| {
+                let mut sim = lock(&s);
+                if refs_at_exit == RefsAtExit::Off {
+                    sim.set_refs(false);
+                }
+                sim.refs_on()
+            });
             Ok(RunReport {
                 rows: tele.rows,
                 summary: tele.summary,
@@ -639,6 +671,7 @@ impl Runtime {
                 link_downs: stage.link_downs,
                 commands_while_down: stage.commands_while_down,
                 commands_in_flight_dropped: stage.commands_in_flight_dropped,
+                refs_at_exit: refs_left,
             })
         });
         Ok(Runtime {
