@@ -123,6 +123,27 @@ bG8=
 }
 
 #[test]
+fn time_stamps_read_back() {
+    use smfcouple::io::indi::xml::{parse_timestamp, timestamp};
+    assert_eq!(parse_timestamp("1970-01-01T00:00:00"), Some(0.0));
+    assert_eq!(
+        parse_timestamp("2026-12-15T10:00:00.250"),
+        Some(1_797_328_800.25)
+    );
+    assert_eq!(
+        parse_timestamp("2024-02-29T23:59:59"),
+        Some(1_709_251_199.0)
+    );
+    assert_eq!(parse_timestamp("2024-13-01T00:00:00"), None);
+    let now = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .unwrap()
+        .as_secs_f64();
+    let back = parse_timestamp(&timestamp()).unwrap();
+    assert!((back - now).abs() < 1.0, "{back} vs {now}");
+}
+
+#[test]
 fn numbers_in_every_form_indi_writes() {
     assert_eq!(parse_number(" 1.5e3 "), Some(1500.0));
     assert_eq!(parse_number("-12:30"), Some(-12.5));

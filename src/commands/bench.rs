@@ -199,6 +199,18 @@ pub fn measure(only: Option<&str>, scale: f64) -> anyhow::Result<BTreeMap<String
         out.insert("stage_roundtrip_ms".into(), median);
         out.insert("stage_roundtrip_p99_ms".into(), p99);
     }
+    if want("indi_frame_ms") || want("indi_fps_max") {
+        let n = ((200.0 * scale.min(1.0)) as usize).max(50);
+        match crate::runtime::indi_bench::indi_figures(n, 3.0 * scale.clamp(0.3, 1.0))? {
+            Some((ms, fps)) => {
+                out.insert("indi_frame_ms".into(), ms);
+                out.insert("indi_fps_max".into(), fps);
+            }
+            None => eprintln!(
+                "indi_frame_ms, indi_fps_max: indiserver is not installed (apt-get install indi-bin): left out"
+            ),
+        }
+    }
     Ok(out)
 }
 

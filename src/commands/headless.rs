@@ -61,14 +61,17 @@ pub struct Args {
     /// Print the summary as one JSON object.
     #[arg(long)]
     pub json: bool,
-    /// The fiber stage: `tcp://HOST:PORT` for a `stage-server`; default
-    /// the simulator's own stage. A stage server moves on the wall clock,
+    /// The fiber stage: `tcp://HOST:PORT` for a `stage-server`, or
+    /// `indi://HOST:PORT/DEVICE` for an INDI stage device; default the
+    /// simulator's own stage. A stage server moves on the wall clock,
     /// so with --stage the simulated camera is paced at its frame period
     /// (20 frames a second for the default 50 ms) unless --paced-hz says
     /// otherwise; --unpaced runs it as fast as the core takes frames, for
     /// a server started with `--clock client`, which follows frame times.
     #[arg(long)]
     pub stage: Option<String>,
+    #[command(flatten)]
+    pub camera: crate::commands::camera::CameraArgs,
     /// With --stage: do not pace the camera (see --stage).
     #[arg(long)]
     pub unpaced: bool,
@@ -148,6 +151,7 @@ impl Default for Args {
             record_no_fields: false,
             record_window: None,
             stage: None,
+            camera: Default::default(),
             unpaced: false,
             paced_hz: None,
             frame_period: None,
@@ -333,8 +337,16 @@ pub struct Keep {
 /// [`execute`], keeping and saying what `out` asks for.
 pub fn execute_with(a: &Args, out: Keep) -> anyhow::Result<Outcome> {
     anyhow::ensure!(
-        a.fits.is_none() || a.watch.is_none(),
-        "--fits replays a recording and --watch follows a camera: give one of them"
+        [
+            a.fits.is_some(),
+            a.watch.is_some(),
+            a.camera.camera.is_some()
+        ]
+        .iter()
+        .filter(|x| **x)
+        .count()
+            <= 1,
+        "--fits replays a recording, --watch follows a camera's directory and --camera takes an INDI camera's frames: give one of them"
     );
     let mut problems = Vec::new();
     let mut paced = a.paced_hz;
@@ -363,6 +375,22 @@ pub fn execute_with(a: &Args, out: Keep) -> anyhow::Result<Outcome> {
         // A recording of a recording keeps the keys of its frames' scene.
         let rec = recorder(a, None)?;
         (Source::Archive(archive), acquire, script(a), rec, n, false)
+    } else if let Some(cam) = a
+        .camera
+        .camera(Scene::load(&a.scene)?.frame_period.max(1e-3))?
+    {
+        let scene = Scene::load(&a.scene)?;
+        let mut acquire = replay_config(config(a), &scene, &[]);
+        acquire.frame_period = cam.options().exposure.max(1e-3);
+        let rec = recorder(a, None)?;
+        (
+            Source::Indi(Box::new(cam)),
+            acquire,
+            script(a),
+            rec,
+            a.frames,
+            false,
+        )
     } else if let Some(dir) = &a.watch {
         let scene = Scene::load(&a.scene)?;
         let watcher = crate::io::watch::Watcher::new(dir)?;

@@ -3,6 +3,7 @@
 
 pub mod ao;
 pub mod bench;
+pub mod camera;
 pub mod contamination;
 pub mod detect;
 pub mod headless;

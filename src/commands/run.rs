@@ -35,11 +35,14 @@ pub struct Args {
     /// and the telemetry CSV here.
     #[arg(long, value_name = "DIR")]
     pub record: Option<std::path::PathBuf>,
-    /// The fiber stage: `tcp://HOST:PORT` for a `stage-server`; default
-    /// the simulator's own stage. The panel shows the link, and an alarm
+    /// The fiber stage: `tcp://HOST:PORT` for a `stage-server`, or
+    /// `indi://HOST:PORT/DEVICE` for an INDI stage device; default the
+    /// simulator's own stage. The panel shows the link, and an alarm
     /// when it is down (no motion is commanded until it is back).
-    #[arg(long, value_name = "tcp://HOST:PORT")]
+    #[arg(long, value_name = "URL")]
     pub stage: Option<String>,
+    #[command(flatten)]
+    pub camera: crate::commands::camera::CameraArgs,
     /// Stage link timeout for one request, milliseconds.
     #[arg(long, default_value_t = 50)]
     pub stage_timeout_ms: u64,
@@ -63,6 +66,7 @@ impl Default for Args {
             frame_period: None,
             record: None,
             stage: None,
+            camera: Default::default(),
             stage_timeout_ms: 50,
             link_outage_limit: 30.0,
             refs_at_exit: crate::runtime::RefsAtExit::Off,
@@ -106,12 +110,18 @@ pub fn run(a: &Args) -> anyhow::Result<()> {
         Some(p) => anyhow::bail!("--frame-period is a time in seconds (0 or more), got {p}"),
     };
     let stage = StageLink::from_option(a.stage.as_deref(), a.stage_timeout_ms);
-    let sim = Simulator::new(scene, a.seed)?;
+    let camera = a.camera.camera(period.max(1e-3))?;
+    let keys = crate::commands::simulate::scene_keys(&scene);
+    let mut acquire = AcquireConfig::default();
+    if let Some(cam) = &camera {
+        acquire = crate::commands::headless::replay_config(acquire, &scene, &[]);
+        acquire.frame_period = cam.options().exposure.max(1e-3);
+    }
     let recorder = match &a.record {
         None => None,
         Some(dir) => {
             let opts = crate::io::fits::WriteOptions {
-                extra_keys: crate::commands::simulate::scene_keys(sim.scene()),
+                extra_keys: keys,
                 ..Default::default()
             };
             Some(crate::io::record::Recorder::create(dir, opts)?)
@@ -119,12 +129,13 @@ pub fn run(a: &Args) -> anyhow::Result<()> {
     };
     let cfg = RuntimeConfig {
         frames: usize::MAX,
-        paced_hz: (period > 0.0).then(|| 1.0 / period),
+        // A camera keeps its own time.
+        paced_hz: (period > 0.0 && camera.is_none()).then(|| 1.0 / period),
         // The in-process plant answers each frame before the next, as the
         // closed loop does; a stage server is a real device: the camera
         // free-runs and commands act when they arrive.
         lockstep: matches!(stage, StageLink::InProcess),
-        acquire: AcquireConfig::default(),
+        acquire,
         script: operator_script(),
         stage,
         keep_rows: false,
@@ -143,7 +154,11 @@ pub fn run(a: &Args) -> anyhow::Result<()> {
     let mut app = App::new(theme, truecolor, mode);
     app.themes = themes;
     app.mfd = mfd;
-    let live = Live::start(sim, cfg)?;
+    let source = match camera {
+        Some(cam) => crate::runtime::Source::Indi(Box::new(cam)),
+        None => crate::runtime::Source::Simulator(Box::new(Simulator::new(scene, a.seed)?)),
+    };
+    let live = Live::start_source(source, cfg)?;
     let result = crate::tui::terminal::run(app, &live.link);
     // The run ends either way: the stage stops, the recording is closed
     // (its event log ends with the reason).

@@ -201,6 +201,11 @@ pub enum Command {
     /// The link has been down longer than the shell allows: the run fails
     /// with this reason.
     StageLinkLost(String),
+    /// The camera stopped delivering frames (from the shell): the stage is
+    /// stopped, since the loop can no longer see what it does.
+    CameraDown(String),
+    /// Frames arrive again.
+    CameraUp,
 }
 
 /// Severity of a message.
@@ -593,6 +598,40 @@ impl Acquisition {
                     fx.push(info(&format!(
                         "stage link restored (the stage moved {distance:.1} px while it was down)"
                     )));
+                }
+            }
+            Command::CameraDown(why) => {
+                if self.is_closed_loop() {
+                    if self.resume.is_none() {
+                        self.resume = Some(if self.phase == Phase::Identified {
+                            Phase::Identified
+                        } else {
+                            Phase::Aligning
+                        });
+                    }
+                    self.stop(&mut fx);
+                    self.phase = Phase::Safe(format!("camera lost: {why}"));
+                    fx.push(Effect::Message(
+                        Level::Error,
+                        format!("camera lost ({why}): stage stopped"),
+                    ));
+                } else {
+                    fx.push(Effect::Message(Level::Error, format!("camera lost: {why}")));
+                }
+            }
+            Command::CameraUp => {
+                if matches!(&self.phase, Phase::Safe(r) if r.starts_with("camera")) {
+                    if self.link_up {
+                        let back = self.resume.take().unwrap_or(Phase::Aligning);
+                        self.pi.reset();
+                        self.set_phase(back, &mut fx);
+                        fx.push(info("camera back: loop resumed"));
+                    } else {
+                        self.phase = Phase::Safe("stage link down".into());
+                        fx.push(info("camera back; the stage link is still down"));
+                    }
+                } else {
+                    fx.push(info("camera back"));
                 }
             }
             Command::StageLinkLost(why) => {

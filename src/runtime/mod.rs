@@ -52,6 +52,8 @@
 //! (no lock-step): commands then reach the plant when they arrive.
 
 pub mod bench;
+pub mod indi_bench;
+pub mod indi_stage;
 pub mod protocol;
 pub mod server;
 pub mod stage;
@@ -122,6 +124,9 @@ pub enum Source {
     /// ends after `RuntimeConfig::frames` frames (problems included) or
     /// when stopped.
     Watch { watcher: Watcher, poll: Duration },
+    /// An INDI camera: frames as they come; one that stops coming is a
+    /// lost camera (stage stopped, safe) until it is back.
+    Indi(Box<crate::io::indi::camera::IndiCamera>),
 }
 
 /// Which stage the effects drive.
@@ -134,6 +139,11 @@ pub enum StageLink {
         addr: String,
         timeouts: LinkTimeouts,
     },
+    /// A stage device on an INDI server, `indi://HOST:PORT/DEVICE`.
+    Indi {
+        addr: String,
+        timeouts: LinkTimeouts,
+    },
 }
 
 impl StageLink {
@@ -143,6 +153,10 @@ impl StageLink {
     pub fn from_option(addr: Option<&str>, request_timeout_ms: u64) -> StageLink {
         match addr {
             None => StageLink::InProcess,
+            Some(addr) if addr.starts_with("indi://") => StageLink::Indi {
+                addr: addr.to_string(),
+                timeouts: indi_stage::indi_timeouts(),
+            },
             Some(addr) => StageLink::Tcp {
                 addr: addr.to_string(),
                 timeouts: LinkTimeouts {
@@ -398,6 +412,10 @@ enum Timed {
     Problem(String),
     /// The frame before was used after a repair (blank pixels filled).
     Repaired(String),
+    /// The camera stopped delivering frames, and why.
+    CameraDown(String),
+    /// It delivers again.
+    CameraUp,
 }
 
 /// The core's answer to the source for one frame.
@@ -412,6 +430,8 @@ enum StageRequest {
     Velocity(Point, u64, Instant, bool),
     Stop(u64, Option<Instant>),
     Position(f64, oneshot::Sender<Option<Point>>),
+    /// Reference fibers on or off, for a stage that carries them.
+    Refs(bool),
 }
 
 #[derive(Default)]
@@ -426,6 +446,8 @@ struct StageReport {
     link_downs: u64,
     commands_while_down: u64,
     commands_in_flight_dropped: u64,
+    /// The references' state the stage was left with, where it has them.
+    refs_left: Option<bool>,
 }
 
 struct CoreReport {
@@ -488,7 +510,7 @@ impl Runtime {
             }
             // A recording's frames carry their times; its frame period is
             // the caller's (from the recording's keys).
-            Source::Archive(_) | Source::Watch { .. } => None,
+            Source::Archive(_) | Source::Watch { .. } | Source::Indi(_) => None,
         };
         // As in ClosedLoop: the frame period from the source, the speed
         // limit from the stage.
@@ -496,7 +518,10 @@ impl Runtime {
             cfg.acquire.frame_period = period;
         }
         // Only a simulated plant answers frame by frame.
-        let recorded = matches!(source, Source::Archive(_) | Source::Watch { .. });
+        let recorded = matches!(
+            source,
+            Source::Archive(_) | Source::Watch { .. } | Source::Indi(_)
+        );
         if recorded {
             cfg.lockstep = false;
         }
@@ -533,6 +558,7 @@ impl Runtime {
             } => SourceKind::Cycle(frames, repeat_from, period),
             Source::Archive(a) => SourceKind::Archive(Box::new(a)),
             Source::Watch { watcher, poll } => SourceKind::Watch(Box::new(watcher), poll),
+            Source::Indi(cam) => SourceKind::Indi(cam),
         };
         let stage_task: JoinHandle<StageReport> = match &cfg.stage {
             StageLink::InProcess => {
@@ -547,8 +573,12 @@ impl Runtime {
                         idle,
                         outage,
                         cfg.keep_timings,
+                        cfg.refs_at_exit,
                     )),
-                    SourceKind::Cycle(..) | SourceKind::Archive(_) | SourceKind::Watch(..) => {
+                    SourceKind::Cycle(..)
+                    | SourceKind::Archive(_)
+                    | SourceKind::Watch(..)
+                    | SourceKind::Indi(_) => {
                         let start = match &src {
                             SourceKind::Cycle(frames, ..) => frames
                                 .first()
@@ -565,6 +595,7 @@ impl Runtime {
                             idle,
                             outage,
                             cfg.keep_timings,
+                            cfg.refs_at_exit,
                         ))
                     }
                 }
@@ -580,6 +611,21 @@ impl Runtime {
                     timeouts.retry,
                     outage,
                     cfg.keep_timings,
+                    cfg.refs_at_exit,
+                ))
+            }
+            StageLink::Indi { addr, timeouts } => {
+                let st = indi_stage::IndiStage::new(addr, timeouts.clone())?;
+                tokio::spawn(stage_loop(
+                    st,
+                    stage_rx,
+                    cmd_tx.clone(),
+                    counters.clone(),
+                    timeouts.heartbeat,
+                    timeouts.retry,
+                    outage,
+                    cfg.keep_timings,
+                    cfg.refs_at_exit,
                 ))
             }
         };
@@ -594,7 +640,7 @@ impl Runtime {
             frames: cfg.frames,
             paced_hz: cfg.paced_hz,
             lockstep: cfg.lockstep,
-            external: matches!(cfg.stage, StageLink::Tcp { .. }),
+            external: matches!(cfg.stage, StageLink::Tcp { .. } | StageLink::Indi { .. }),
         };
         let c = counters.clone();
         let stx = stage_tx.clone();
@@ -651,6 +697,8 @@ impl Runtime {
                 }
                 sim.refs_on()
             });
+            // A stage that carries the references says what it left them as.
+            let refs_left = refs_left.or(stage.refs_left);
             Ok(RunReport {
                 rows: tele.rows,
                 summary: tele.summary,
@@ -713,6 +761,7 @@ enum SourceKind {
     Cycle(Vec<Frame>, usize, f64),
     Archive(Box<Archive>),
     Watch(Box<Watcher>, Duration),
+    Indi(Box<crate::io::indi::camera::IndiCamera>),
 }
 
 struct SourceCfg {
@@ -748,6 +797,8 @@ fn source_loop(
     let mut k = 0usize;
     // The repair note of the archive frame just read, if it had one.
     let mut repaired: Option<String> = None;
+    // The camera has been reported lost (an INDI camera).
+    let mut camera_down = false;
     while k < cfg.frames {
         if control.paused() {
             while control.paused() && !control.stopped() {
@@ -812,6 +863,33 @@ fn source_loop(
                     Err(e) => Timed::Problem(e.to_string()),
                 }
             }
+            SourceKind::Indi(cam) => {
+                use crate::io::indi::camera::Shot;
+                match cam.next_frame_until(|| control.stopped()) {
+                    Shot::Frame(f) => {
+                        if camera_down {
+                            camera_down = false;
+                            if frame_tx.blocking_send(Timed::CameraUp).is_err() {
+                                break;
+                            }
+                        }
+                        Timed::Frame {
+                            frame: *f,
+                            at: Instant::now(),
+                        }
+                    }
+                    Shot::Problem(p) => Timed::Problem(p),
+                    Shot::Down(why) => {
+                        if !camera_down {
+                            camera_down = true;
+                            if frame_tx.blocking_send(Timed::CameraDown(why)).is_err() {
+                                break;
+                            }
+                        }
+                        continue;
+                    }
+                }
+            }
             SourceKind::Watch(w, poll) => {
                 if arrived.is_empty() {
                     arrived.extend(w.poll());
@@ -834,7 +912,10 @@ fn source_loop(
             counters.produced.fetch_add(1, Ordering::SeqCst);
         }
         // A repair note goes with the frame before it: not an item of its own.
-        let counts = !matches!(item, Timed::Repaired(_));
+        let counts = !matches!(
+            item,
+            Timed::Repaired(_) | Timed::CameraDown(_) | Timed::CameraUp
+        );
         // Back-pressure: wait for room, never drop.
         if frame_tx.blocking_send(item).is_err() {
             break;
@@ -864,7 +945,7 @@ fn plant_frame(
     let t = match src {
         SourceKind::Sim(s) => lock(s).time(),
         SourceKind::Cycle(_, _, period) => k as f64 * period,
-        SourceKind::Archive(_) | SourceKind::Watch(..) => return None,
+        SourceKind::Archive(_) | SourceKind::Watch(..) | SourceKind::Indi(_) => return None,
     };
     let (tx, rx) = oneshot::channel();
     stage_tx.blocking_send(StageRequest::Position(t, tx)).ok()?;
@@ -893,7 +974,7 @@ fn plant_frame(
             f.meta.t = k as f64 * period;
             Some(f)
         }
-        SourceKind::Archive(_) | SourceKind::Watch(..) => None,
+        SourceKind::Archive(_) | SourceKind::Watch(..) | SourceKind::Indi(_) => None,
     }
 }
 
@@ -917,6 +998,7 @@ async fn core_loop(
     let mut core_ms = Vec::new();
     let mut link_down: Option<String> = None;
     let mut last_frame = 0u64;
+    let mut last_t = 0.0f64;
     let mut cmd_open = true;
     // Items from the source so far, unreadable frames included: the
     // script's frame numbers count them, as a replay's positions do.
@@ -967,6 +1049,25 @@ async fn core_loop(
                         }
                         continue;
                     }
+                    Some(Timed::CameraDown(why)) => {
+                        let fx = acq.command(Command::CameraDown(why));
+                        let told = link_down.is_some();
+                        let refs =
+                            route(&fx, None, &stage_tx, last_frame, told, &mut messages).await;
+                        if refs.is_some() {
+                            let _ = plant_tx.send(PlantUpdate { refs });
+                        }
+                        let _ = tele_tx
+                            .send(ToTelemetry::State(last_frame, last_t, acq.phase().clone()))
+                            .await;
+                        continue;
+                    }
+                    Some(Timed::CameraUp) => {
+                        let fx = acq.command(Command::CameraUp);
+                        let told = link_down.is_some();
+                        route(&fx, None, &stage_tx, last_frame, told, &mut messages).await;
+                        continue;
+                    }
                     Some(Timed::Problem(p)) => {
                         // Reported, and the run goes on with the next frame.
                         messages.push(Logged {
@@ -991,6 +1092,7 @@ async fn core_loop(
                 };
                 let k = frame.meta.index;
                 last_frame = k;
+                last_t = frame.meta.t;
                 let t0 = Instant::now();
                 let mut fx = acq.frame(&frame);
                 scripted(&mut acq, pos, &mut fx);
@@ -1026,7 +1128,7 @@ async fn core_loop(
                 // reach the telemetry and the interface.
                 messages.truncate(MAX_KEPT);
                 passed = messages.len();
-                if tele_tx.send((frame, snap, news)).await.is_err() {
+                if tele_tx.send(ToTelemetry::Frame(frame, snap, news)).await.is_err() {
                     break;
                 }
             }
@@ -1068,7 +1170,10 @@ async fn route(
             Effect::StopStage => {
                 let _ = stage_tx.send(StageRequest::Stop(frame, at)).await;
             }
-            Effect::SetRefs(on) => refs = Some(*on),
+            Effect::SetRefs(on) => {
+                refs = Some(*on);
+                let _ = stage_tx.send(StageRequest::Refs(*on)).await;
+            }
             Effect::Message(level, text) => log.push(Logged {
                 frame,
                 level: *level,
@@ -1173,6 +1278,7 @@ async fn stage_loop<S: Stage>(
     retry: Duration,
     outage_limit: Duration,
     keep_timings: bool,
+    refs_at_exit: RefsAtExit,
 ) -> StageReport {
     let mut rep = StageReport::default();
     let mut link = LinkState {
@@ -1187,6 +1293,8 @@ async fn stage_loop<S: Stage>(
         Err(e) => link.down(e, &mut rep, &cmd_tx),
     }
     let mut next_retry = Instant::now() + retry;
+    // The references' state on a stage that carries them.
+    let mut refs: Option<bool> = None;
     let mut hb = tokio::time::interval(heartbeat);
     hb.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
     hb.tick().await;
@@ -1256,6 +1364,18 @@ async fn stage_loop<S: Stage>(
                                        link.check_outage(outage_limit, &cmd_tx);
                                        let _ = reply.send(p);
                                    }
+                                   StageRequest::Refs(on) => {
+                                       if link.up {
+                                           match stage.set_refs(on).await {
+                                               Ok(true) => refs = Some(on),
+                                               Ok(false) => {}
+                                               Err(e) => {
+                                                   link.down(e, &mut rep, &cmd_tx);
+                                                   next_retry = Instant::now() + retry;
+                                               }
+                                           }
+                                       }
+                                   }
                                }
                            }
                            _ = hb.tick() => {
@@ -1274,13 +1394,24 @@ async fn stage_loop<S: Stage>(
     }
     if link.up {
         let _ = stage.stop().await;
+        if refs_at_exit == RefsAtExit::Off && refs.is_some() {
+            if let Ok(true) = stage.set_refs(false).await {
+                refs = Some(false);
+            }
+        }
     }
+    rep.refs_left = refs;
     rep
 }
 
 /// A processed frame on its way to the telemetry: the frame, the state
 /// after it and the core's messages since the previous frame.
-type ToTelemetry = (Arc<Frame>, Snapshot, Vec<(Level, String)>);
+enum ToTelemetry {
+    Frame(Arc<Frame>, Snapshot, Vec<(Level, String)>),
+    /// A change of state between frames (the camera lost): the last
+    /// frame's number and time, and the new state.
+    State(u64, f64, Phase),
+}
 
 /// Where the telemetry task sends each frame's row.
 struct Outputs {
@@ -1327,7 +1458,17 @@ async fn telemetry_loop(
     let mut err: Option<RuntimeError> = None;
     // Messages of frames the interface had no room for go with the next.
     let mut unsent: Vec<(Level, String)> = Vec::new();
-    while let Some((frame, snap, news)) = rx.recv().await {
+    while let Some(item) = rx.recv().await {
+        let (frame, snap, news) = match item {
+            ToTelemetry::Frame(f, s, n) => (f, s, n),
+            ToTelemetry::State(k, t, phase) => {
+                if let Some(e) = events.observe(k, t, &phase) {
+                    let e = e.clone();
+                    log_event(&e, &mut out, &mut err);
+                }
+                continue;
+            }
+        };
         let row = telemetry.row(&frame, &snap);
         summary.push(&row);
         if let Some(e) = events.observe(row.frame, row.t, &snap.phase) {

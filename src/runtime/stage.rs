@@ -80,6 +80,12 @@ pub trait Stage: Send + 'static {
     fn position(&mut self, t: f64) -> impl Future<Output = Result<Point, StageError>> + Send;
     /// Tell the server's watchdog the controller is alive.
     fn heartbeat(&mut self) -> impl Future<Output = Result<(), StageError>> + Send;
+    /// Switch the reference fibers where the stage carries them (an INDI
+    /// stage device); `false` where it does not (the simulator's are set
+    /// with its frames).
+    fn set_refs(&mut self, _on: bool) -> impl Future<Output = Result<bool, StageError>> + Send {
+        async { Ok(false) }
+    }
 }
 
 /// `v` as allowed at position `p`: clipped to the speed limit, and per axis

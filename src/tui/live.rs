@@ -31,14 +31,19 @@ pub struct Live {
 impl Live {
     /// Start the runtime on `sim` with `cfg` (its `observe` queue is set
     /// here) on a tokio runtime of its own.
-    pub fn start(sim: Simulator, mut cfg: RuntimeConfig) -> Result<Live, RuntimeError> {
+    pub fn start(sim: Simulator, cfg: RuntimeConfig) -> Result<Live, RuntimeError> {
+        Self::start_source(Source::Simulator(Box::new(sim)), cfg)
+    }
+
+    /// [`Live::start`] over any source (an INDI camera).
+    pub fn start_source(source: Source, mut cfg: RuntimeConfig) -> Result<Live, RuntimeError> {
         let tokio = tokio::runtime::Builder::new_multi_thread()
             .worker_threads(2)
             .enable_all()
             .build()
             .map_err(|e| RuntimeError::Task("tokio", e.to_string()))?;
         cfg.observe = Some(QUEUE);
-        let mut run = tokio.block_on(Runtime::start(Source::Simulator(Box::new(sim)), cfg))?;
+        let mut run = tokio.block_on(Runtime::start(source, cfg))?;
         let observed = run
             .observed
             .take()

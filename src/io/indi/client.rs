@@ -113,6 +113,8 @@ pub struct Blob {
     pub data: Vec<u8>,
     /// When the reader had all of it.
     pub at: Instant,
+    /// The device's time stamp on it (UTC, as INDI writes it).
+    pub timestamp: Option<String>,
 }
 
 /// What the reader thread keeps.
@@ -151,6 +153,7 @@ impl State {
                                 format: format.clone(),
                                 data: data.clone(),
                                 at: Instant::now(),
+                                timestamp: v.timestamp.clone(),
                             });
                         }
                     }
@@ -424,7 +427,13 @@ impl Client {
         self.new_vector(Kind::Switch, device, name, members)
     }
 
-    pub fn set_text(&self, device: &str, name: &str, member: &str, v: &str) -> Result<(), ClientError> {
+    pub fn set_text(
+        &self,
+        device: &str,
+        name: &str,
+        member: &str,
+        v: &str,
+    ) -> Result<(), ClientError> {
         self.new_vector(
             Kind::Text,
             device,
@@ -440,11 +449,17 @@ impl Client {
         if conn.switch("CONNECT") == Some(true) {
             return Ok(());
         }
-        self.set_switches(device, "CONNECTION", &[("CONNECT", true), ("DISCONNECT", false)])?;
+        self.set_switches(
+            device,
+            "CONNECTION",
+            &[("CONNECT", true), ("DISCONNECT", false)],
+        )?;
         let done = self.wait(timeout, |s| {
             let c = s.property(device, "CONNECTION")?;
             match (c.switch("CONNECT"), c.state) {
-                (Some(true), super::xml::PropState::Ok | super::xml::PropState::Idle) => Some(Ok(())),
+                (Some(true), super::xml::PropState::Ok | super::xml::PropState::Idle) => {
+                    Some(Ok(()))
+                }
                 (_, super::xml::PropState::Alert) => Some(Err(c
                     .message
                     .clone()

@@ -456,6 +456,32 @@ pub fn timestamp() -> String {
     )
 }
 
+/// An INDI time stamp (`YYYY-MM-DDThh:mm:ss[.fff]`, UTC) as seconds since
+/// 1970; `None` for anything else.
+pub fn parse_timestamp(s: &str) -> Option<f64> {
+    let (date, time) = s.trim().split_once('T')?;
+    let mut d = date.split('-').map(|p| p.parse::<i64>().ok());
+    let (y, m, day) = (d.next()??, d.next()??, d.next()??);
+    let mut t = time.trim_end_matches('Z').split(':');
+    let (hh, mm) = (
+        t.next()?.parse::<i64>().ok()?,
+        t.next()?.parse::<i64>().ok()?,
+    );
+    let ss: f64 = t.next()?.parse().ok()?;
+    if !(1..=12).contains(&m) || !(1..=31).contains(&day) || !(0.0..61.0).contains(&ss) {
+        return None;
+    }
+    // Days from 1970-01-01 to the civil date (H. Hinnant's algorithm).
+    let y = if m <= 2 { y - 1 } else { y };
+    let era = y.div_euclid(400);
+    let yoe = y - era * 400;
+    let mp = (m + 9) % 12;
+    let doy = (153 * mp + 2) / 5 + day - 1;
+    let doe = yoe * 365 + yoe / 4 - yoe / 100 + doy;
+    let days = era * 146_097 + doe - 719_468;
+    Some((days * 86_400 + hh * 3600 + mm * 60) as f64 + ss)
+}
+
 fn vector(o: &mut String, verb: &str, v: &Vector) {
     let tag = format!("{verb}{}Vector", v.kind.tag());
     o.push('<');
