@@ -4,6 +4,7 @@
 
 pub mod archive;
 pub mod fits;
+pub mod indi;
 pub mod plot;
 pub mod record;
 pub mod regions;

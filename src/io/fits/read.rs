@@ -122,6 +122,41 @@ impl FitsReader {
         Ok(reader)
     }
 
+    /// A FITS file held in memory (a camera's BLOB), named `name` in
+    /// messages and in `meta.source`; checked exactly as a file on disk.
+    pub fn from_bytes(name: &str, bytes: Vec<u8>, opts: &ReadOptions) -> Result<Self, FitsError> {
+        let file = name.to_string();
+        if (bytes.len() as u64) < validate::BLOCK {
+            return Err(FitsError::Unreadable {
+                file,
+                reason: format!(
+                    "{} bytes: a FITS file is at least one {}-byte block",
+                    bytes.len(),
+                    validate::BLOCK
+                ),
+            });
+        }
+        let info = validate::walk(&mut bytes.as_slice(), &file, opts)?;
+        let handle = Handle::open_memory(name, bytes).map_err(|e| open_error(&file, e))?;
+        let hdus = info.len();
+        let mut reader = Self {
+            handle,
+            file,
+            hdus,
+            slots: Vec::new(),
+            opts: opts.clone(),
+            info,
+        };
+        reader.scan()?;
+        if reader.slots.is_empty() {
+            return Err(FitsError::NoImage {
+                file: reader.file,
+                hdus,
+            });
+        }
+        Ok(reader)
+    }
+
     /// The file, as named in messages and in `meta.source`.
     pub fn file(&self) -> &str {
         &self.file
