@@ -2,4 +2,5 @@
 //! `indiserver`): the protocol's messages, and a client that keeps the
 //! properties of the devices it watches.
 
+pub mod driver;
 pub mod xml;
