@@ -535,9 +535,9 @@ fn vector(o: &mut String, verb: &str, v: &Vector) {
                 } else {
                     attr(o, "size", &data.len().to_string());
                     attr(o, "format", format);
-                    // INDI's "enclen": the length of the base64 text.
+                    // No "enclen": indiserver 1.9.9 (Debian's) passes on no
+                    // BLOB of more than about 64 kB that carries one.
                     let text = base64::engine::general_purpose::STANDARD.encode(data);
-                    attr(o, "enclen", &text.len().to_string());
                     o.push('>');
                     o.push_str(&text);
                 }
