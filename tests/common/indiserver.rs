@@ -92,7 +92,10 @@ impl IndiServer {
             if TcpStream::connect(("127.0.0.1", port)).is_ok() {
                 break;
             }
-            assert!(Instant::now() < deadline, "indiserver did not listen on {port}");
+            assert!(
+                Instant::now() < deadline,
+                "indiserver did not listen on {port}"
+            );
             std::thread::sleep(Duration::from_millis(20));
         }
         let local = drivers.iter().filter(|d| !d.contains('@')).count();
@@ -110,7 +113,11 @@ impl IndiServer {
 
     /// `indi://127.0.0.1:PORT/DEVICE`, the device name's spaces as `%20`.
     pub fn url(&self, device: &str) -> String {
-        format!("indi://127.0.0.1:{}/{}", self.port, device.replace(' ', "%20"))
+        format!(
+            "indi://127.0.0.1:{}/{}",
+            self.port,
+            device.replace(' ', "%20")
+        )
     }
 
     /// Stop it by PID and check that it and its drivers ended.
