@@ -483,12 +483,12 @@ impl Camera {
         )
     }
 
-    /// The exposure ended at `end`: render, encode and send the frame.
-    pub fn complete(&mut self, plant: &mut Plant, end: f64) -> Vec<Message> {
+    /// The exposure ended (the stage brought up to its end): render,
+    /// encode and send the frame.
+    pub fn complete(&mut self, plant: &mut Plant) -> Vec<Message> {
         let Some(e) = self.exposure.take() else {
             return Vec::new();
         };
-        let _ = end;
         match self.capture(plant, &e) {
             Ok(bytes) => {
                 self.frames += 1;

@@ -429,7 +429,7 @@ impl Driver {
         if let Some(end) = self.camera.due(now) {
             // The stage up to the exposure's end, then the frame.
             out.extend(self.stage.tick(&mut self.plant, end));
-            out.extend(self.camera.complete(&mut self.plant, end));
+            out.extend(self.camera.complete(&mut self.plant));
             out.extend(self.stage.report(&self.plant, end));
         }
         out.extend(self.stage.tick(&mut self.plant, now));
