@@ -239,6 +239,68 @@ fn a_dropped_stage_link_commands_no_motion_until_it_returns() {
     assert_eq!(cl.acq.phase(), &Phase::Holding);
 }
 
+/// No velocity among `fx`.
+fn no_motion(fx: &[Effect]) -> bool {
+    !fx.iter().any(|e| matches!(e, Effect::SetVelocity(_)))
+}
+
+#[test]
+fn a_lost_camera_stops_the_stage_and_the_link_coming_back_does_not_resume_without_it() {
+    let mut cl = holding_loop(7);
+    let fx = cl.command(Command::CameraDown("device gone".into()));
+    assert!(fx.contains(&Effect::StopStage), "{fx:?}");
+    assert_eq!(
+        cl.acq.phase(),
+        &Phase::Safe("camera lost: device gone".into())
+    );
+    // The stage link drops too, and comes back where it was: still no
+    // frames, so the loop stays safe and says why.
+    let fx = cl.command(Command::StageLinkDown("heartbeat refused".into()));
+    assert!(no_motion(&fx));
+    let fx = cl.command(Command::StageLinkUp);
+    assert!(no_motion(&fx));
+    assert_eq!(
+        cl.acq.phase(),
+        &Phase::Safe("camera lost: device gone".into())
+    );
+    let fx = cl.command(Command::CameraUp);
+    assert!(no_motion(&fx));
+    assert_eq!(cl.acq.phase(), &Phase::Aligning);
+    for _ in 0..40 {
+        cl.step();
+    }
+    assert_eq!(cl.acq.phase(), &Phase::Holding);
+}
+
+#[test]
+fn a_controller_restarted_at_home_while_the_camera_was_down_is_identified_again() {
+    let mut cl = holding_loop(9);
+    let held = cl.sim.stage().position();
+    cl.command(Command::CameraDown("device gone".into()));
+    cl.command(Command::StageLinkDown("device gone".into()));
+    // The restarted controller comes up at its home position, 30 px away.
+    let home = Point::new(held.x - 24.0, held.y + 18.0);
+    cl.sim.set_stage_position(home);
+    let fx = cl.command(Command::StageLinkUpMoved { distance: 30.0 });
+    assert!(no_motion(&fx));
+    assert!(
+        matches!(cl.acq.phase(), Phase::Safe(w) if w.starts_with("camera lost")),
+        "{:?}",
+        cl.acq.phase()
+    );
+    // Frames again: the references are found afresh where they are now
+    // (the tracker's old positions are 30 px off) and the loop holds.
+    cl.command(Command::CameraUp);
+    assert_eq!(cl.acq.phase(), &Phase::ReferencesOn);
+    let mut rows = Vec::new();
+    for _ in 0..120 {
+        rows.push(cl.step().1);
+    }
+    assert_eq!(cl.acq.phase(), &Phase::Holding);
+    let last = rows.last().unwrap();
+    assert!(last.separation_mfd <= 0.11, "{last:?}");
+}
+
 #[test]
 fn abort_stops_switches_references_off_and_returns_to_detecting() {
     let mut cl = holding_loop(8);

@@ -195,8 +195,26 @@ fn a_driver_killed_under_indiserver_is_a_lost_link_and_the_run_resumes() {
         why.contains("camera lost") || why.contains("stage link"),
         "{why}"
     );
+    // The restarted driver's stage came up at home, away from where it
+    // held: the references were identified again before aligning.
+    let after: Vec<&str> = events
+        .iter()
+        .skip_while(|e| e["to"] != "safe")
+        .filter_map(|e| e["to"].as_str())
+        .collect();
+    assert!(after.contains(&"references_on"), "{after:?}");
     // Resumed: it ends holding again.
     assert_eq!(v["final_state"], "holding", "{v}");
+    // Frame times never run backwards, although the new driver's clock
+    // started again from zero.
+    let csv = std::fs::read_to_string(&tele).unwrap();
+    let times: Vec<f64> = csv
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').nth(1).unwrap().parse().unwrap())
+        .collect();
+    assert_eq!(times.len(), 400);
+    assert!(times.windows(2).all(|w| w[1] > w[0]), "{times:?}");
     server.stop();
 }
 

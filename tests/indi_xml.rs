@@ -31,7 +31,7 @@ fn messages_read_back_as_written() {
             },
         )],
     );
-    let msgs = vec![
+    let msgs = [
         Message::GetProperties {
             version: "1.7".into(),
             device: Some("smfcouple Camera".into()),

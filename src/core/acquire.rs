@@ -344,6 +344,8 @@ pub struct Acquisition {
     velocity: Point,
     refs_on: bool,
     link_up: bool,
+    /// Why the camera is down, while it is.
+    camera_lost: Option<String>,
     in_lock: usize,
     /// The phase to return to when a safe state clears.
     resume: Option<Phase>,
@@ -444,6 +446,7 @@ impl Acquisition {
             velocity: Point::default(),
             refs_on: false,
             link_up: true,
+            camera_lost: None,
             in_lock: 0,
             resume: None,
             last_t: None,
@@ -556,11 +559,24 @@ impl Acquisition {
                         Level::Error,
                         format!("stage link down ({why}): no motion commanded"),
                     ));
+                } else {
+                    // Nothing moves yet, but the operator must know before
+                    // the loop would close.
+                    fx.push(Effect::Message(
+                        Level::Error,
+                        format!("stage link down: {why}"),
+                    ));
                 }
             }
             Command::StageLinkUp => {
                 self.link_up = true;
-                if matches!(&self.phase, Phase::Safe(r) if r.starts_with("stage link")) {
+                if let (Phase::Safe(r), Some(why)) = (&self.phase, &self.camera_lost)
+                    && r.starts_with("stage link")
+                {
+                    // Still nothing to steer by.
+                    self.phase = Phase::Safe(format!("camera lost: {why}"));
+                    fx.push(info("stage link restored; the camera is still down"));
+                } else if matches!(&self.phase, Phase::Safe(r) if r.starts_with("stage link")) {
                     let back = self.resume.take().unwrap_or(Phase::Aligning);
                     self.pi.reset();
                     self.set_phase(back, &mut fx);
@@ -590,7 +606,13 @@ impl Acquisition {
                     fx.push(warn(&format!(
                         "stage link restored, but the stage moved {distance:.1} px while it was down: identifying the references again"
                     )));
-                    self.set_phase(Phase::ReferencesOn, &mut fx);
+                    if let Some(why) = &self.camera_lost {
+                        // Identified afresh once frames come again.
+                        self.resume = Some(Phase::ReferencesOn);
+                        self.phase = Phase::Safe(format!("camera lost: {why}"));
+                    } else {
+                        self.set_phase(Phase::ReferencesOn, &mut fx);
+                    }
                 } else {
                     if self.phase == Phase::ReferencesOn {
                         self.after.clear();
@@ -601,6 +623,7 @@ impl Acquisition {
                 }
             }
             Command::CameraDown(why) => {
+                self.camera_lost = Some(why.clone());
                 if self.is_closed_loop() {
                     if self.resume.is_none() {
                         self.resume = Some(if self.phase == Phase::Identified {
@@ -620,6 +643,7 @@ impl Acquisition {
                 }
             }
             Command::CameraUp => {
+                self.camera_lost = None;
                 if matches!(&self.phase, Phase::Safe(r) if r.starts_with("camera")) {
                     if self.link_up {
                         let back = self.resume.take().unwrap_or(Phase::Aligning);

@@ -182,6 +182,12 @@ impl Stage for IndiStage {
             .map_err(|e| self.err("heartbeat", e))
     }
 
+    fn reported_position(&self) -> Option<Point> {
+        let c = self.client.as_ref().filter(|c| c.closed().is_none())?;
+        c.property(&self.addr.device, "STAGE_POSITION")
+            .map(|p| Point::new(p.number("X").unwrap_or(0.0), p.number("Y").unwrap_or(0.0)))
+    }
+
     async fn set_refs(&mut self, on: bool) -> Result<bool, StageError> {
         let c = self.live()?;
         c.set_switches(

@@ -1026,11 +1026,19 @@ async fn core_loop(
                     Command::StageLinkUp | Command::StageLinkUpMoved { .. } => link_down = None,
                     _ => {}
                 }
+                let before = acq.phase().clone();
                 let fx = acq.command(cmd);
                 let told = link_down.is_some();
                 let refs = route(&fx, None, &stage_tx, last_frame, told, &mut messages).await;
                 if refs.is_some() {
                     let _ = plant_tx.send(PlantUpdate { refs });
+                }
+                // A change between frames (a link lost or back) goes in the
+                // event log when it happens, not only as the next frame's.
+                if acq.phase() != &before {
+                    let _ = tele_tx
+                        .send(ToTelemetry::State(last_frame, last_t, acq.phase().clone()))
+                        .await;
                 }
             }
             timed = frame_rx.recv() => {
@@ -1063,9 +1071,15 @@ async fn core_loop(
                         continue;
                     }
                     Some(Timed::CameraUp) => {
+                        let before = acq.phase().clone();
                         let fx = acq.command(Command::CameraUp);
                         let told = link_down.is_some();
                         route(&fx, None, &stage_tx, last_frame, told, &mut messages).await;
+                        if acq.phase() != &before {
+                            let _ = tele_tx
+                                .send(ToTelemetry::State(last_frame, last_t, acq.phase().clone()))
+                                .await;
+                        }
                         continue;
                     }
                     Some(Timed::Problem(p)) => {
@@ -1128,7 +1142,7 @@ async fn core_loop(
                 // reach the telemetry and the interface.
                 messages.truncate(MAX_KEPT);
                 passed = messages.len();
-                if tele_tx.send(ToTelemetry::Frame(frame, snap, news)).await.is_err() {
+                if tele_tx.send(ToTelemetry::Frame(frame, Box::new(snap), news)).await.is_err() {
                     break;
                 }
             }
@@ -1234,12 +1248,12 @@ impl LinkState {
     }
 
     /// Try to reconnect; on success tell the core whether the stage is
-    /// where it was last known.
+    /// where it was last known. Returns whether the link is back.
     async fn reconnect<S: Stage>(
         &mut self,
         stage: &mut S,
         cmd_tx: &mpsc::UnboundedSender<Command>,
-    ) {
+    ) -> bool {
         match stage.connect().await {
             Ok(p) => {
                 self.up = true;
@@ -1259,10 +1273,12 @@ impl LinkState {
                     None => Command::StageLinkUp,
                 };
                 let _ = cmd_tx.send(cmd);
+                true
             }
             Err(e) => {
                 self.last_error = e.to_string();
                 tracing::debug!("{e}");
+                false
             }
         }
     }
@@ -1343,7 +1359,12 @@ async fn stage_loop<S: Stage>(
                                    }
                                    StageRequest::Position(t, reply) => {
                                        if !link.up && Instant::now() >= next_retry {
-                                           link.reconnect(&mut stage, &cmd_tx).await;
+                                           if link.reconnect(&mut stage, &cmd_tx).await
+                                               && let Some(on) = refs
+                                           {
+                                               // A restarted controller has lost them.
+                                               let _ = stage.set_refs(on).await;
+                                           }
                                            next_retry = Instant::now() + retry;
                                        }
                                        let p = if link.up {
@@ -1383,9 +1404,18 @@ async fn stage_loop<S: Stage>(
                                    if let Err(e) = stage.heartbeat().await {
                                        link.down(e, &mut rep, &cmd_tx);
                                        next_retry = Instant::now() + retry;
+                                   } else if let Some(p) = stage.reported_position() {
+                                       // Where it was, to tell a restarted
+                                       // controller's home from a stage that held.
+                                       link.known = Some(p);
                                    }
                                } else if Instant::now() >= next_retry {
-                                   link.reconnect(&mut stage, &cmd_tx).await;
+                                   if link.reconnect(&mut stage, &cmd_tx).await
+                                       && let Some(on) = refs
+                                   {
+                                       // A restarted controller has lost them.
+                                       let _ = stage.set_refs(on).await;
+                                   }
                                    next_retry = Instant::now() + retry;
                                }
                                link.check_outage(outage_limit, &cmd_tx);
@@ -1394,10 +1424,11 @@ async fn stage_loop<S: Stage>(
     }
     if link.up {
         let _ = stage.stop().await;
-        if refs_at_exit == RefsAtExit::Off && refs.is_some() {
-            if let Ok(true) = stage.set_refs(false).await {
-                refs = Some(false);
-            }
+        if refs_at_exit == RefsAtExit::Off
+            && refs.is_some()
+            && let Ok(true) = stage.set_refs(false).await
+        {
+            refs = Some(false);
         }
     }
     rep.refs_left = refs;
@@ -1407,7 +1438,7 @@ async fn stage_loop<S: Stage>(
 /// A processed frame on its way to the telemetry: the frame, the state
 /// after it and the core's messages since the previous frame.
 enum ToTelemetry {
-    Frame(Arc<Frame>, Snapshot, Vec<(Level, String)>),
+    Frame(Arc<Frame>, Box<Snapshot>, Vec<(Level, String)>),
     /// A change of state between frames (the camera lost): the last
     /// frame's number and time, and the new state.
     State(u64, f64, Phase),
@@ -1460,7 +1491,7 @@ async fn telemetry_loop(
     let mut unsent: Vec<(Level, String)> = Vec::new();
     while let Some(item) = rx.recv().await {
         let (frame, snap, news) = match item {
-            ToTelemetry::Frame(f, s, n) => (f, s, n),
+            ToTelemetry::Frame(f, s, n) => (f, *s, n),
             ToTelemetry::State(k, t, phase) => {
                 if let Some(e) = events.observe(k, t, &phase) {
                     let e = e.clone();

@@ -80,6 +80,12 @@ pub trait Stage: Send + 'static {
     fn position(&mut self, t: f64) -> impl Future<Output = Result<Point, StageError>> + Send;
     /// Tell the server's watchdog the controller is alive.
     fn heartbeat(&mut self) -> impl Future<Output = Result<(), StageError>> + Send;
+    /// The position the stage last reported without being asked (an INDI
+    /// device's STAGE_POSITION); `None` where it reports only when asked.
+    /// It keeps where the stage was known to be current when no frame asks.
+    fn reported_position(&self) -> Option<Point> {
+        None
+    }
     /// Switch the reference fibers where the stage carries them (an INDI
     /// stage device); `false` where it does not (the simulator's are set
     /// with its frames).

@@ -60,6 +60,11 @@ pub struct IndiCamera {
     pending: bool,
     received: u64,
     start: Option<Instant>,
+    /// The last frame's time and arrival, and what is added to a camera's
+    /// own times so that they never run backwards (a restarted driver
+    /// counts from zero again).
+    last: Option<(f64, Instant)>,
+    t_offset: f64,
 }
 
 impl IndiCamera {
@@ -71,6 +76,8 @@ impl IndiCamera {
             pending: false,
             received: 0,
             start: None,
+            last: None,
+            t_offset: 0.0,
         }
     }
 
@@ -170,6 +177,14 @@ impl IndiCamera {
             let Some(c) = &self.client else {
                 return self.down(format!("camera {}: not connected", self.addr));
             };
+            // A driver that dies under indiserver shows as its properties
+            // being deleted: noticed now, not at the timeout.
+            if c.property(&dev, "CCD_EXPOSURE").is_none() {
+                return self.down(format!(
+                    "camera {}: the device is gone from the server",
+                    self.addr
+                ));
+            }
             let left = deadline.saturating_duration_since(Instant::now());
             match c.take_blob(&dev, left.min(Duration::from_millis(50))) {
                 Ok(None) if !left.is_zero() && !stopped() => continue,
@@ -216,6 +231,22 @@ impl IndiCamera {
                 if f.meta.t == 0.0 && k > 0 {
                     f.meta.t = (blob.at - start).as_secs_f64();
                 }
+                f.meta.t += self.t_offset;
+                if let Some((t0, at0)) = self.last
+                    && f.meta.t <= t0
+                {
+                    // The camera's clock went back: carry on from the last
+                    // frame by the time that passed between arrivals.
+                    let t = t0
+                        + blob
+                            .at
+                            .saturating_duration_since(at0)
+                            .as_secs_f64()
+                            .max(1e-6);
+                    self.t_offset += t - f.meta.t;
+                    f.meta.t = t;
+                }
+                self.last = Some((f.meta.t, blob.at));
                 if f.meta.exptime == 0.0 {
                     f.meta.exptime = self.opts.exposure;
                 }
