@@ -208,6 +208,36 @@ pub struct Client {
     reader: Option<JoinHandle<()>>,
 }
 
+/// The socket's reading half, acknowledging at once what it receives.
+/// indiserver writes a frame's BLOB in several pieces without `TCP_NODELAY`:
+/// with the kernel's delayed acknowledgement (40 ms on Linux) its last piece
+/// waits for the acknowledgement of the one before, and each frame arrives
+/// 40 ms late. Linux forgets `TCP_QUICKACK` after a while, so it is set
+/// again before each read.
+struct QuickAck(TcpStream);
+
+impl std::io::Read for QuickAck {
+    fn read(&mut self, buf: &mut [u8]) -> std::io::Result<usize> {
+        #[cfg(target_os = "linux")]
+        {
+            use std::os::fd::AsRawFd;
+            let on: libc::c_int = 1;
+            // SAFETY: a valid socket descriptor and an int option of the
+            // size given; a failure only leaves the default behaviour.
+            unsafe {
+                libc::setsockopt(
+                    self.0.as_raw_fd(),
+                    libc::IPPROTO_TCP,
+                    libc::TCP_QUICKACK,
+                    (&on as *const libc::c_int).cast(),
+                    std::mem::size_of::<libc::c_int>() as libc::socklen_t,
+                );
+            }
+        }
+        self.0.read(buf)
+    }
+}
+
 impl Client {
     /// Connect within `timeout` and start reading. Nothing is asked for
     /// yet: see [`Client::watch`].
@@ -244,7 +274,7 @@ impl Client {
         let reader = std::thread::Builder::new()
             .name("indi-reader".into())
             .spawn(move || {
-                let mut r = Reader::new(read_half);
+                let mut r = Reader::new(QuickAck(read_half));
                 let why = loop {
                     match r.next_message() {
                         Ok(Some(m)) => {

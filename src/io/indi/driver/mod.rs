@@ -543,7 +543,13 @@ where
     });
     let result = loop {
         let out = match rx.recv_timeout(TICK) {
-            Ok(Input::Msg(m)) => driver.handle(&m, now()),
+            Ok(Input::Msg(m)) => {
+                // A zero-length exposure ends now: its frame goes out at
+                // once, not after the next quiet tick.
+                let mut out = driver.handle(&m, now());
+                out.extend(driver.tick(now()));
+                out
+            }
             Ok(Input::End) | Err(mpsc::RecvTimeoutError::Disconnected) => break Ok(()),
             Ok(Input::Failed(e)) => {
                 eprintln!("smfcouple-indi: {e}: ending");
