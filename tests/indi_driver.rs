@@ -191,6 +191,115 @@ fn the_frame_sees_the_fiber_where_the_stage_is_at_the_exposures_end() {
     assert!((stage_x(&d) - 117.0).abs() < 1e-9);
 }
 
+/// The mount's pointing as indiserver passes it on to a snooping driver.
+fn pointing(device: &str, ra: f64, dec: f64) -> Message {
+    Message::Set(Vector::new(
+        Kind::Number,
+        device,
+        "EQUATORIAL_EOD_COORD",
+        vec![
+            Member::new("RA", Value::number(ra)),
+            Member::new("DEC", Value::number(dec)),
+        ],
+    ))
+}
+
+#[test]
+fn the_camera_follows_the_mount_it_is_told_to_snoop() {
+    let mut d = connected();
+    let star0 = d.plant.sim.star_positions()[0];
+    // Another device's pointing moves nothing until the camera is told.
+    d.handle(&pointing("Mount", 6.0, 10.0), 0.1);
+    d.handle(&pointing("Mount", 6.0, 10.01), 0.2);
+    assert_eq!(d.plant.sim.star_positions()[0], star0);
+    let out = d.handle(
+        &text(CAMERA, "ACTIVE_DEVICES", "ACTIVE_TELESCOPE", "Mount"),
+        0.3,
+    );
+    // It asks indiserver for the mount's coordinates (snooping).
+    assert!(
+        out.iter().any(
+            |m| matches!(m, Message::GetProperties { device: Some(dv), name: Some(n), .. }
+            if dv == "Mount" && n == "EQUATORIAL_EOD_COORD")
+        ),
+        "{out:?}"
+    );
+    d.handle(&numbers(CAMERA, "SIM_MOUNT", &[("PLATE_SCALE", 0.5)]), 0.35);
+    // The first pointing heard is the scene's sky; 3″ north and 1 s of RA
+    // east later the stars are 6 px down and 15·cos 30°/0.5 = 25.98 px west.
+    d.handle(&pointing("Mount", 6.0, 30.0), 0.4);
+    assert_eq!(d.plant.sim.star_positions()[0], star0);
+    d.handle(
+        &pointing("Mount", 6.0 + 1.0 / 3600.0, 30.0 + 3.0 / 3600.0),
+        0.5,
+    );
+    let moved = d.plant.sim.star_positions()[0] - star0;
+    let east = 15.0 * (30.0f64 + 1.5 / 3600.0).to_radians().cos() / 0.5;
+    assert!((moved.x - east).abs() < 1e-6, "{moved:?}");
+    assert!((moved.y + 6.0).abs() < 1e-6, "{moved:?}");
+    // And in the frames.
+    d.handle(
+        &numbers(CAMERA, "CCD_EXPOSURE", &[("CCD_EXPOSURE_VALUE", 0.0)]),
+        0.6,
+    );
+    let out = d.tick(0.61);
+    let (f, _) = read_blob(blob_of(last_set(&out, CAMERA, "CCD1")));
+    let p = f.fields[0].position;
+    assert!(
+        (p.x - star0.x - east).abs() < 1e-6 && (p.y - star0.y + 6.0).abs() < 1e-6,
+        "{p:?}"
+    );
+    // Told to follow no mount, the sky goes back.
+    d.handle(&text(CAMERA, "ACTIVE_DEVICES", "ACTIVE_TELESCOPE", ""), 0.7);
+    assert_eq!(d.plant.sim.star_positions()[0], star0);
+    let out = d.handle(&numbers(CAMERA, "SIM_MOUNT", &[("PLATE_SCALE", 0.0)]), 0.8);
+    let v = last_set(&out, CAMERA, "SIM_MOUNT");
+    assert_eq!(v.state, PropState::Alert);
+    assert!(
+        v.message.as_deref().unwrap_or("").contains("PLATE_SCALE 0"),
+        "{v:?}"
+    );
+}
+
+#[test]
+fn frames_without_star_fields_and_with_16_bit_pixels() {
+    let mut d = connected();
+    let out = d.handle(
+        &new_msg(
+            Kind::Switch,
+            CAMERA,
+            "SIM_FRAMES",
+            vec![
+                Member::new("STAR_FIELDS", Value::Switch(false)),
+                Member::new("U16_PIXELS", Value::Switch(true)),
+            ],
+        ),
+        0.0,
+    );
+    assert_eq!(
+        last_set(&out, CAMERA, "CCD_INFO").number("CCD_BITSPERPIXEL"),
+        Some(16.0)
+    );
+    d.handle(
+        &numbers(CAMERA, "CCD_EXPOSURE", &[("CCD_EXPOSURE_VALUE", 0.0)]),
+        0.1,
+    );
+    let out = d.tick(0.11);
+    let bytes = blob_of(last_set(&out, CAMERA, "CCD1"));
+    // 256×256 16-bit pixels and a header: FITS blocks of 2880 bytes.
+    assert_eq!(bytes.len() % 2880, 0);
+    assert!(
+        bytes.len() < 256 * 256 * 2 + 6 * 2880,
+        "{} bytes",
+        bytes.len()
+    );
+    let text = String::from_utf8_lossy(&bytes[..2880]).into_owned();
+    assert!(text.contains("BITPIX  =                   16"), "{text}");
+    let (f, _) = read_blob(bytes);
+    assert!(f.fields.is_empty());
+    assert_eq!(f.image.dim(), (256, 256));
+}
+
 #[test]
 fn abort_cancels_the_exposure() {
     let mut d = connected();

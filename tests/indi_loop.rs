@@ -5,7 +5,7 @@
 #[path = "common/indiserver.rs"]
 mod indiserver;
 
-use indiserver::{DRIVER, IndiServer, have_indiserver};
+use indiserver::{DRIVER, IndiServer, have_indiserver, json};
 use std::process::{Command, Output};
 use std::time::{Duration, Instant};
 
@@ -14,22 +14,6 @@ fn smf(args: &[&str]) -> Output {
         .args(args)
         .output()
         .expect("run smfcouple")
-}
-
-fn json(o: &Output) -> serde_json::Value {
-    assert!(
-        o.status.success(),
-        "status {:?}\nstderr:\n{}",
-        o.status,
-        String::from_utf8_lossy(&o.stderr)
-    );
-    serde_json::from_slice(&o.stdout).unwrap_or_else(|e| {
-        panic!(
-            "{e}: {}\nstderr:\n{}",
-            String::from_utf8_lossy(&o.stdout),
-            String::from_utf8_lossy(&o.stderr)
-        )
-    })
 }
 
 fn telemetry(path: &std::path::Path) -> Vec<Vec<String>> {

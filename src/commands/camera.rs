@@ -4,6 +4,10 @@
 use crate::io::indi::camera::{CameraOptions, IndiCamera};
 use crate::io::indi::client::Address;
 use crate::io::record::Window;
+use crate::runtime::guider::GuiderCalibration;
+use crate::runtime::indi_guider::{CalibrationPlan, calibrate};
+use crate::runtime::{StageLink, indi_stage};
+use std::path::PathBuf;
 
 /// Where frames come from when not from the simulator.
 #[derive(clap::Args, Clone, Debug, Default, PartialEq)]
@@ -27,6 +31,21 @@ pub struct CameraArgs {
     /// as a lost camera (stage stopped until frames come again).
     #[arg(long, value_name = "SECONDS", default_value_t = 5.0)]
     pub camera_timeout: f64,
+    /// With --stage naming an INDI guider (a mount or tip/tilt unit with
+    /// TELESCOPE_TIMED_GUIDE_NS/WE): its pulse-to-pixel calibration. When
+    /// the file does not exist the calibration is made first (pulses north
+    /// and west, the star measured on --camera) and saved there; later runs
+    /// reuse it.
+    #[arg(long, value_name = "FILE", requires = "camera")]
+    pub guider_calibration: Option<PathBuf>,
+    /// Length of each calibration pulse, seconds.
+    #[arg(long, value_name = "SECONDS", default_value_t = 0.5)]
+    pub guide_pulse: f64,
+    /// The device whose REFERENCE_FIBERS switch lights the reference
+    /// fibers, `indi://HOST:PORT/DEVICE`, when the stage does not carry
+    /// them (a guider).
+    #[arg(long, value_name = "indi://HOST:PORT/DEVICE")]
+    pub refs: Option<String>,
 }
 
 impl CameraArgs {
@@ -62,5 +81,80 @@ impl CameraArgs {
                 ..CameraOptions::default()
             },
         )))
+    }
+
+    /// The stage link `--stage` names, with these options: a guider with
+    /// its calibration (made now and saved when its file does not exist),
+    /// else as [`StageLink::from_option`] gives it.
+    pub fn stage_link(
+        &self,
+        stage: Option<&str>,
+        timeout_ms: u64,
+        default_exposure: f64,
+    ) -> anyhow::Result<StageLink> {
+        let Some(path) = &self.guider_calibration else {
+            anyhow::ensure!(
+                self.refs.is_none(),
+                "--refs is for a guider stage: give --guider-calibration too"
+            );
+            return Ok(StageLink::from_option(stage, timeout_ms));
+        };
+        let Some(addr) = stage.filter(|s| s.starts_with("indi://")) else {
+            anyhow::bail!(
+                "--guider-calibration needs --stage indi://HOST:PORT/DEVICE naming the guider"
+            );
+        };
+        let calibration = if path.exists() {
+            let cal = GuiderCalibration::load(path)?;
+            tracing::info!(
+                "guider calibration {} ({}) reused",
+                path.display(),
+                cal.device
+            );
+            cal
+        } else {
+            anyhow::ensure!(
+                self.guide_pulse.is_finite() && self.guide_pulse > 0.0 && self.guide_pulse <= 60.0,
+                "--guide-pulse is a time in seconds above 0 and at most 60, got {}",
+                self.guide_pulse
+            );
+            let Some(mut camera) = self.camera(default_exposure)? else {
+                anyhow::bail!("a guider calibration needs --camera");
+            };
+            let guider = Address::parse(addr)?;
+            eprintln!(
+                "smfcouple: calibrating guider {guider}: {} s pulses north and west",
+                self.guide_pulse
+            );
+            let plan = CalibrationPlan {
+                pulse_s: self.guide_pulse,
+                ..CalibrationPlan::default()
+            };
+            let cal = calibrate(&mut camera, &guider, &plan)?;
+            for s in &cal.measured {
+                eprintln!(
+                    "smfcouple: {} pulse {} s: star ({:.2}, {:.2}) → ({:.2}, {:.2}) px, back at ({:.2}, {:.2}): shift ({:.2}, {:.2}) px",
+                    s.direction,
+                    s.pulse_s,
+                    s.star_before[0],
+                    s.star_before[1],
+                    s.star_after[0],
+                    s.star_after[1],
+                    s.star_back[0],
+                    s.star_back[1],
+                    s.shift[0],
+                    s.shift[1]
+                );
+            }
+            cal.save(path)?;
+            eprintln!("smfcouple: guider calibration saved to {}", path.display());
+            cal
+        };
+        Ok(StageLink::IndiGuider {
+            addr: addr.to_string(),
+            refs: self.refs.clone(),
+            calibration,
+            timeouts: indi_stage::indi_timeouts(),
+        })
     }
 }

@@ -24,7 +24,7 @@ use crate::io::fits::{HeaderKey, KeyValue, PixelType, WriteOptions, read_frame_k
 use crate::io::record::Recorder;
 use crate::io::telemetry::TelemetryWriter;
 use crate::runtime::{
-    MAX_PACED_HZ, MIN_PACED_HZ, Runtime, RuntimeConfig, Source, StageLink, spawn_counting_display,
+    MAX_PACED_HZ, MIN_PACED_HZ, Runtime, RuntimeConfig, Source, spawn_counting_display,
 };
 use serde::{Deserialize, Serialize};
 use std::path::PathBuf;
@@ -424,7 +424,11 @@ pub fn execute_with(a: &Args, out: Keep) -> anyhow::Result<Outcome> {
         lockstep,
         acquire,
         script,
-        stage: StageLink::from_option(a.stage.as_deref(), a.stage_timeout_ms),
+        stage: a.camera.stage_link(
+            a.stage.as_deref(),
+            a.stage_timeout_ms,
+            Scene::load(&a.scene)?.frame_period.max(1e-3),
+        )?,
         keep_rows: out.keep_rows,
         telemetry: a
             .telemetry

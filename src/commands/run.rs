@@ -109,7 +109,9 @@ pub fn run(a: &Args) -> anyhow::Result<()> {
         Some(p) if p.is_finite() && p >= 0.0 => p,
         Some(p) => anyhow::bail!("--frame-period is a time in seconds (0 or more), got {p}"),
     };
-    let stage = StageLink::from_option(a.stage.as_deref(), a.stage_timeout_ms);
+    let stage = a
+        .camera
+        .stage_link(a.stage.as_deref(), a.stage_timeout_ms, period.max(1e-3))?;
     let camera = a.camera.camera(period.max(1e-3))?;
     let keys = crate::commands::simulate::scene_keys(&scene);
     let mut acquire = AcquireConfig::default();

@@ -65,10 +65,26 @@ impl std::str::FromStr for AutoSelect {
     }
 }
 
+/// What the loop's velocity commands move.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Actuator {
+    /// A fiber stage: the fiber and its reference spots move, the star
+    /// stays.
+    #[default]
+    Fiber,
+    /// A guider (guide pulses to a mount or a tip/tilt unit): the star
+    /// moves the opposite way, the fiber and the reference spots stay.
+    Star,
+}
+
 /// Everything the sequence can be tuned with.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct AcquireConfig {
+    /// What the commands move (the prediction of the tracked positions
+    /// between measurements follows it).
+    pub actuator: Actuator,
     /// Blob detection on the camera frames.
     pub detect: LogParams,
     /// Hot-pixel correction before detection.
@@ -130,6 +146,7 @@ pub struct AcquireConfig {
 impl Default for AcquireConfig {
     fn default() -> Self {
         Self {
+            actuator: Actuator::Fiber,
             // σ 1–6 px as blob_log's usual range; a threshold that keeps the
             // default scene's star (and, when lit, the three reference spots)
             // and drops the AO halo's speckles and the spots' Airy rings.
@@ -772,6 +789,7 @@ impl Acquisition {
                 self.track_refs(&image, dt);
             }
             Phase::Aligning | Phase::Holding => {
+                self.predict_target(dt);
                 self.follow_target(&image, false, &mut fx);
                 self.track_refs(&image, dt);
                 self.control(&image, dt, refs_lit, &mut fx);
@@ -870,6 +888,19 @@ impl Acquisition {
             b.centroid.x, b.centroid.y
         )));
         self.set_phase(Phase::TargetSelected, fx);
+    }
+
+    /// With a guider the star moves by the opposite of the commanded
+    /// velocity: the filtered centroid is moved with it before the new
+    /// measurement is blended in, so the filter does not lag the motion
+    /// the loop itself makes (as the reference tracker predicts the spots
+    /// with a fiber stage).
+    fn predict_target(&mut self, dt: f64) {
+        if self.cfg.actuator == Actuator::Star
+            && let Some(t) = self.target.as_mut()
+        {
+            t.filtered = t.filtered - self.velocity * dt;
+        }
     }
 
     /// Follow the target: the candidate nearest the filtered centroid (full
@@ -998,7 +1029,12 @@ impl Acquisition {
         let Some(tr) = self.tracker.as_mut() else {
             return;
         };
-        tr.predict(self.velocity, dt);
+        // The spots move with a fiber stage, not with guide pulses.
+        let v = match self.cfg.actuator {
+            Actuator::Fiber => self.velocity,
+            Actuator::Star => Point::default(),
+        };
+        tr.predict(v, dt);
         let pos = tr.positions();
         let recs = tr.records();
         let mut measured = [recs[0]; 3];

@@ -29,6 +29,11 @@ impl Point {
     pub fn dist(self, other: Point) -> f64 {
         (self.x - other.x).hypot(self.y - other.y)
     }
+
+    /// Length, in pixels.
+    pub fn norm(self) -> f64 {
+        self.x.hypot(self.y)
+    }
 }
 
 impl std::ops::Add for Point {

@@ -1,5 +1,6 @@
 //! The INDI figures of `bench`: frames of the simulator's driver through a
-//! real indiserver on loopback, 256×256 windows.
+//! real indiserver on loopback, 256×256 windows of 16-bit pixels (the
+//! driver's `SIM_FRAMES` set as a camera sends them: no star fields).
 //!
 //! `indi_frame_ms` is the time from the driver stamping a frame's BLOB (at
 //! the end of its exposure, when it sends it) to the frame decoded by the
@@ -97,6 +98,12 @@ pub fn indi_figures(n: usize, secs: f64) -> anyhow::Result<Option<(f64, f64)>> {
     c.watch(CAMERA, true)?;
     c.connect_device(CAMERA, t)?;
     c.wait_property(CAMERA, "CCD_FRAME", t)?;
+    // A camera's frames: 16-bit pixels, without the simulator's star fields.
+    c.set_switches(
+        CAMERA,
+        "SIM_FRAMES",
+        &[("STAR_FIELDS", false), ("U16_PIXELS", true)],
+    )?;
     c.set_numbers(
         CAMERA,
         "CCD_FRAME",

@@ -116,18 +116,27 @@ impl Stage for IndiStage {
                     }
                 };
                 let dev = addr.device.as_str();
-                if c.property(dev, "STAGE_VELOCITY").is_none()
-                    && c.property(dev, "TELESCOPE_TIMED_GUIDE_NS").is_some()
-                {
+                // Devices define most of their properties once connected.
+                c.connect_device(dev, t)?;
+                // A stage, or a guider (which this does not drive).
+                let stage = c.wait(t, |s| {
+                    if s.property(dev, "STAGE_VELOCITY").is_some() {
+                        Some(true)
+                    } else if s.property(dev, "TELESCOPE_TIMED_GUIDE_NS").is_some() {
+                        Some(false)
+                    } else {
+                        None
+                    }
+                })?;
+                if stage == Some(false) {
                     return Err(ClientError::Device {
                         device: dev.into(),
                         property: "TELESCOPE_TIMED_GUIDE_NS".into(),
-                        what: "a guider, not a fiber stage: guide-pulse stages are not driven yet"
+                        what: "a guider, not a fiber stage: give --guider-calibration FILE (made and saved by a calibration when FILE does not exist) and --refs for the reference fibers"
                             .into(),
                     });
                 }
                 c.wait_property(dev, "STAGE_VELOCITY", t)?;
-                c.connect_device(dev, t)?;
                 let mut params = StageParams::default();
                 if let Some(l) = c.property(dev, "STAGE_LIMITS") {
                     if let (Some(lo), Some(hi)) = (l.number("MIN"), l.number("MAX"))

@@ -52,7 +52,9 @@
 //! (no lock-step): commands then reach the plant when they arrive.
 
 pub mod bench;
+pub mod guider;
 pub mod indi_bench;
+pub mod indi_guider;
 pub mod indi_stage;
 pub mod protocol;
 pub mod server;
@@ -142,6 +144,14 @@ pub enum StageLink {
     /// A stage device on an INDI server, `indi://HOST:PORT/DEVICE`.
     Indi {
         addr: String,
+        timeouts: LinkTimeouts,
+    },
+    /// A guider on an INDI server driven with timed pulses by its
+    /// calibration, the reference fibers on device `refs`.
+    IndiGuider {
+        addr: String,
+        refs: Option<String>,
+        calibration: guider::GuiderCalibration,
         timeouts: LinkTimeouts,
     },
 }
@@ -528,6 +538,11 @@ impl Runtime {
         if let Source::Simulator(s) = &source {
             cfg.acquire.pi.max_speed = cfg.acquire.pi.max_speed.min(s.stage().params.max_speed);
         }
+        if let StageLink::IndiGuider { calibration, .. } = &cfg.stage {
+            // Pulses move the star, at the guide rate at most.
+            cfg.acquire.actuator = crate::core::acquire::Actuator::Star;
+            cfg.acquire.pi.max_speed = cfg.acquire.pi.max_speed.min(calibration.max_speed());
+        }
         let acq = Acquisition::new(cfg.acquire.clone())?;
         let telemetry = Telemetry::new(acq.config().mfd);
 
@@ -560,6 +575,22 @@ impl Runtime {
             Source::Watch { watcher, poll } => SourceKind::Watch(Box::new(watcher), poll),
             Source::Indi(cam) => SourceKind::Indi(cam),
         };
+        // A stage behind a link: its periods from the link's timeouts.
+        macro_rules! spawn_linked {
+            ($stage:expr, $timeouts:expr) => {
+                tokio::spawn(stage_loop(
+                    $stage,
+                    stage_rx,
+                    cmd_tx.clone(),
+                    counters.clone(),
+                    $timeouts.heartbeat,
+                    $timeouts.retry,
+                    outage,
+                    cfg.keep_timings,
+                    cfg.refs_at_exit,
+                ))
+            };
+        }
         let stage_task: JoinHandle<StageReport> = match &cfg.stage {
             StageLink::InProcess => {
                 let idle = Duration::from_secs(3600);
@@ -601,33 +632,28 @@ impl Runtime {
                 }
             }
             StageLink::Tcp { addr, timeouts } => {
-                let st = TcpStage::new(addr, timeouts.clone())?;
-                tokio::spawn(stage_loop(
-                    st,
-                    stage_rx,
-                    cmd_tx.clone(),
-                    counters.clone(),
-                    timeouts.heartbeat,
-                    timeouts.retry,
-                    outage,
-                    cfg.keep_timings,
-                    cfg.refs_at_exit,
-                ))
+                spawn_linked!(TcpStage::new(addr, timeouts.clone())?, timeouts)
             }
             StageLink::Indi { addr, timeouts } => {
-                let st = indi_stage::IndiStage::new(addr, timeouts.clone())?;
-                tokio::spawn(stage_loop(
-                    st,
-                    stage_rx,
-                    cmd_tx.clone(),
-                    counters.clone(),
-                    timeouts.heartbeat,
-                    timeouts.retry,
-                    outage,
-                    cfg.keep_timings,
-                    cfg.refs_at_exit,
-                ))
+                spawn_linked!(
+                    indi_stage::IndiStage::new(addr, timeouts.clone())?,
+                    timeouts
+                )
             }
+            StageLink::IndiGuider {
+                addr,
+                refs,
+                calibration,
+                timeouts,
+            } => spawn_linked!(
+                indi_guider::IndiGuider::new(
+                    addr,
+                    refs.as_deref(),
+                    calibration.clone(),
+                    timeouts.clone(),
+                )?,
+                timeouts
+            ),
         };
 
         // The simulated plant's references are set by the run's end too.
@@ -640,7 +666,10 @@ impl Runtime {
             frames: cfg.frames,
             paced_hz: cfg.paced_hz,
             lockstep: cfg.lockstep,
-            external: matches!(cfg.stage, StageLink::Tcp { .. } | StageLink::Indi { .. }),
+            external: matches!(
+                cfg.stage,
+                StageLink::Tcp { .. } | StageLink::Indi { .. } | StageLink::IndiGuider { .. }
+            ),
         };
         let c = counters.clone();
         let stx = stage_tx.clone();

@@ -174,6 +174,9 @@ pub struct Simulator {
     noise: ChaCha8Rng,
     stage: StageModel,
     refs_on: bool,
+    /// Where the telescope's pointing has moved the sky on the detector
+    /// (pixels): guide pulses of a mount move the stars, not the fibers.
+    pointing: Point,
     index: u64,
     t: f64,
 }
@@ -226,6 +229,7 @@ impl Simulator {
             noise: ChaCha8Rng::seed_from_u64(seed ^ NOISE_STREAM),
             stage,
             refs_on: false,
+            pointing: Point::default(),
             index: 0,
             t: 0.0,
             seed,
@@ -273,6 +277,16 @@ impl Simulator {
     }
 
     /// Put the science fiber at `p` (a stage that lives elsewhere).
+    /// Move the sky by `offset` pixels from where the scene puts it (the
+    /// telescope's pointing changed).
+    pub fn set_pointing_offset(&mut self, offset: Point) {
+        self.pointing = offset;
+    }
+
+    pub fn pointing_offset(&self) -> Point {
+        self.pointing
+    }
+
     pub fn set_stage_position(&mut self, p: Point) {
         self.stage.teleport(p);
     }
@@ -285,7 +299,7 @@ impl Simulator {
     /// Input positions of the stars at the current time: target first, then
     /// the companion if any.
     pub fn star_positions(&self) -> Vec<Point> {
-        let target = self.scene.star.position + self.scene.drift * self.t;
+        let target = self.scene.star.position + self.scene.drift * self.t + self.pointing;
         let mut v = vec![target];
         if let Some(c) = &self.scene.companion {
             let a = c.position_angle.to_radians();

@@ -7,7 +7,7 @@
 use super::{DriverError, Plant, Props, Settings, chosen, new_number, num, switches, vector};
 use crate::commands::simulate::scene_keys;
 use crate::core::frame::Frame;
-use crate::io::fits::{HeaderKey, KeyValue, WriteOptions, write_frame};
+use crate::io::fits::{HeaderKey, KeyValue, PixelType, WriteOptions, write_frame};
 use crate::io::indi::xml::{Kind, Member, Message, Perm, PropState, Rule, Value, Vector};
 use crate::io::record::Window;
 use std::sync::atomic::{AtomicU64, Ordering};
@@ -16,6 +16,7 @@ use std::sync::atomic::{AtomicU64, Ordering};
 pub const CAMERA: &str = "smfcouple Camera";
 pub const SIM_SCENE: &str = "SIM_SCENE";
 pub const SIM_SETTINGS: &str = "SIM_SETTINGS";
+pub const SIM_FRAMES: &str = "SIM_FRAMES";
 
 /// Longest exposure, seconds.
 pub const MAX_EXPOSURE: f64 = 3600.0;
@@ -80,6 +81,12 @@ pub struct Camera {
     pub window: Option<Window>,
     /// Frames sent.
     pub frames: u64,
+    /// Each frame carries the simulator's star fields (the coupling
+    /// figures need them; a real camera sends pixels only).
+    pub star_fields: bool,
+    /// Pixels as unsigned 16-bit integers (as most cameras give them)
+    /// rather than float32.
+    pub u16_pixels: bool,
 }
 
 fn size(plant: &Plant) -> usize {
@@ -191,6 +198,56 @@ impl Camera {
                     ],
                 ),
                 blob,
+                switches(
+                    d,
+                    SIM_FRAMES,
+                    "Frames",
+                    SIM,
+                    Rule::AnyOfMany,
+                    &[
+                        ("STAR_FIELDS", "Star fields", true),
+                        ("U16_PIXELS", "16-bit pixels", false),
+                    ],
+                ),
+                vector(
+                    Kind::Text,
+                    d,
+                    "ACTIVE_DEVICES",
+                    "Snoop devices",
+                    SIM,
+                    Perm::Rw,
+                    vec![Member::labelled(
+                        "ACTIVE_TELESCOPE",
+                        "Telescope",
+                        Value::Text(String::new()),
+                    )],
+                ),
+                vector(
+                    Kind::Number,
+                    d,
+                    super::mount::SIM_MOUNT,
+                    "Mount",
+                    SIM,
+                    Perm::Rw,
+                    vec![
+                        num(
+                            "PLATE_SCALE",
+                            "Plate scale (arcsec/px)",
+                            super::mount::DEFAULT_PLATE_SCALE,
+                            1e-4,
+                            100.0,
+                            "%g",
+                        ),
+                        num(
+                            "ANGLE",
+                            "North from +y, to -x (deg)",
+                            0.0,
+                            -360.0,
+                            360.0,
+                            "%g",
+                        ),
+                    ],
+                ),
                 vector(
                     Kind::Text,
                     d,
@@ -239,10 +296,15 @@ impl Camera {
             frame_type: FrameType::Light,
             window: None,
             frames: 0,
+            star_fields: true,
+            u16_pixels: false,
         };
         for name in [
             SIM_SCENE,
             SIM_SETTINGS,
+            SIM_FRAMES,
+            "ACTIVE_DEVICES",
+            super::mount::SIM_MOUNT,
             "CCD_INFO",
             "CCD_FRAME",
             "CCD_BINNING",
@@ -345,6 +407,31 @@ impl Camera {
                     Some("no frame type chosen".into()),
                 ),
             },
+            SIM_FRAMES => {
+                if let Some(on) = v.switch("STAR_FIELDS") {
+                    self.star_fields = on;
+                }
+                if let Some(on) = v.switch("U16_PIXELS") {
+                    self.u16_pixels = on;
+                }
+                let mut out = self.props.set(
+                    SIM_FRAMES,
+                    &[
+                        ("STAR_FIELDS", Value::Switch(self.star_fields)),
+                        ("U16_PIXELS", Value::Switch(self.u16_pixels)),
+                    ],
+                    PropState::Ok,
+                    None,
+                );
+                let bits = if self.u16_pixels { 16.0 } else { 32.0 };
+                out.extend(self.props.set_numbers(
+                    "CCD_INFO",
+                    &[("CCD_BITSPERPIXEL", bits)],
+                    PropState::Ok,
+                    None,
+                ));
+                out
+            }
             "CCD_COMPRESSION" => match chosen(&def, v).as_deref() {
                 Some("CCD_RAW") => {
                     self.props
@@ -528,7 +615,10 @@ impl Camera {
     fn capture(&self, plant: &mut Plant, e: &Exposure) -> Result<Vec<u8>, DriverError> {
         plant.sim.set_stage_position(plant.stage.position());
         let frame = plant.sim.step();
-        let frame = self.develop(frame, plant, e);
+        let mut frame = self.develop(frame, plant, e);
+        if !self.star_fields {
+            frame.fields.clear();
+        }
         let mut keys = scene_keys(plant.sim.scene());
         keys.push(HeaderKey::new(
             "IMAGETYP",
@@ -544,6 +634,11 @@ impl Camera {
         };
         let opts = WriteOptions {
             extra_keys: keys,
+            dtype: if self.u16_pixels {
+                PixelType::U16
+            } else {
+                PixelType::F32
+            },
             ..WriteOptions::default()
         };
         fits_bytes(&frame, &opts)
@@ -573,6 +668,15 @@ impl Camera {
         if let Some(i) = self.props.vectors.iter().position(|v| v.name == "CCD_INFO") {
             self.props.vectors[i] = info_vector(n);
             self.props.vectors[i].state = PropState::Ok;
+            if self.u16_pixels
+                && let Some(m) = self.props.vectors[i]
+                    .members
+                    .iter_mut()
+                    .find(|m| m.name == "CCD_BITSPERPIXEL")
+                && let Value::Number { value, .. } = &mut m.value
+            {
+                *value = 16.0;
+            }
             // A range changed: define it again.
             out.push(Message::Def(self.props.vectors[i].clone()));
         }

@@ -25,6 +25,9 @@
 //! | `CCD1` | BLOB, ro | `CCD1` (format `.fits`) | the frame, FITS with the keys `smfcouple simulate` writes |
 //! | `SIM_SCENE` | text, rw | `SCENE` | preset (`single`, `binary`, `crossing`) or scene TOML file; default `single` |
 //! | `SIM_SETTINGS` | number, rw | `SEED`, `FRAME_PERIOD` (s) | default 1 and the scene's period |
+//! | `SIM_FRAMES` | switch any-of-many, rw | `STAR_FIELDS` (on), `U16_PIXELS` (off) | frames carry the star fields (for coupling figures); pixels as BITPIX 16 instead of float32 |
+//! | `ACTIVE_DEVICES` | text, rw | `ACTIVE_TELESCOPE` | a mount to follow: its `EQUATORIAL_EOD_COORD` is snooped and a change of pointing moves the sky on the detector ([`mount`]) |
+//! | `SIM_MOUNT` | number, rw | `PLATE_SCALE` (″/px, default 0.2), `ANGLE` (deg) | how pointing maps to pixels |
 //!
 //! Writing `SIM_SCENE` or `SIM_SETTINGS` rebuilds the simulator (frame 0,
 //! the stage stopped at the scene's fiber start, the window reset); a scene
@@ -50,6 +53,7 @@
 //! notices.
 
 pub mod camera;
+pub mod mount;
 pub mod stage;
 
 use crate::core::sim::scene::{Scene, SceneError};
@@ -373,6 +377,8 @@ pub struct Driver {
     pub settings: Settings,
     pub camera: camera::Camera,
     pub stage: stage::Stage,
+    /// The telescope the camera follows, if any.
+    pub mount: mount::Mount,
 }
 
 impl Driver {
@@ -388,6 +394,7 @@ impl Driver {
             stage: stage::Stage::new(&plant),
             plant,
             settings,
+            mount: mount::Mount::default(),
         })
     }
 
@@ -407,7 +414,9 @@ impl Driver {
                 }
             }
             Message::New(v) if v.device == CAMERA => {
-                if v.name == camera::SIM_SCENE || v.name == camera::SIM_SETTINGS {
+                if v.name == "ACTIVE_DEVICES" || v.name == mount::SIM_MOUNT {
+                    out.extend(self.mount_changed(v));
+                } else if v.name == camera::SIM_SCENE || v.name == camera::SIM_SETTINGS {
                     out.extend(self.settings_changed(v, now));
                 } else {
                     out.extend(self.camera.handle(v, &mut self.plant, now));
@@ -416,8 +425,21 @@ impl Driver {
             Message::New(v) if v.device == STAGE => {
                 out.extend(self.stage.handle(v, &mut self.plant, now));
             }
-            // Other devices' traffic, BLOB modes (indiserver's business),
-            // snooped values: nothing to do.
+            // The followed mount's pointing (snooped through indiserver).
+            Message::Def(v) | Message::Set(v)
+                if self.mount.device.as_deref() == Some(v.device.as_str())
+                    && v.name == "EQUATORIAL_EOD_COORD" =>
+            {
+                if let (Some(ra), Some(dec)) = (v.number("RA"), v.number("DEC"))
+                    && ra.is_finite()
+                    && dec.is_finite()
+                {
+                    let p = self.mount.offset(ra, dec);
+                    self.plant.sim.set_pointing_offset(p);
+                }
+            }
+            // Other devices' traffic, BLOB modes (indiserver's business):
+            // nothing to do.
             _ => {}
         }
         out
@@ -445,6 +467,70 @@ impl Driver {
                 .stop(&mut self.plant, now, "the driver is ending"),
         );
         out
+    }
+
+    /// The telescope to follow, or the plate scale and orientation.
+    fn mount_changed(&mut self, v: &Vector) -> Vec<Message> {
+        let Some(def) = self.camera.props.get(&v.name).cloned() else {
+            return Vec::new();
+        };
+        if def.kind != v.kind {
+            return self.camera.props.set_state(
+                &v.name,
+                def.state,
+                Some(format!("{} is a {} vector", v.name, def.kind.tag())),
+            );
+        }
+        if v.name == "ACTIVE_DEVICES" {
+            let Some(Value::Text(name)) = v.member("ACTIVE_TELESCOPE").map(|m| &m.value) else {
+                return self.camera.props.set_state(&v.name, def.state, None);
+            };
+            let name = name.trim().to_string();
+            self.mount.device = (!name.is_empty()).then(|| name.clone());
+            self.mount.reference = None;
+            self.plant
+                .sim
+                .set_pointing_offset(crate::core::frame::Point::default());
+            let mut out = self.camera.props.set(
+                "ACTIVE_DEVICES",
+                &[("ACTIVE_TELESCOPE", Value::Text(name.clone()))],
+                PropState::Ok,
+                None,
+            );
+            if !name.is_empty() {
+                // Ask indiserver for the mount's pointing (snooping).
+                out.push(Message::GetProperties {
+                    version: xml::PROTOCOL_VERSION.into(),
+                    device: Some(name),
+                    name: Some("EQUATORIAL_EOD_COORD".into()),
+                });
+            }
+            return out;
+        }
+        let scale = new_number(&def, v, "PLATE_SCALE");
+        let angle = new_number(&def, v, "ANGLE");
+        match (scale, angle) {
+            (Ok(scale), Ok(angle)) if scale > 0.0 => {
+                self.mount.plate_scale = scale;
+                self.mount.angle = angle;
+                self.camera.props.set_numbers(
+                    mount::SIM_MOUNT,
+                    &[("PLATE_SCALE", scale), ("ANGLE", angle)],
+                    PropState::Ok,
+                    None,
+                )
+            }
+            (Ok(scale), Ok(_)) => self.camera.props.set_state(
+                mount::SIM_MOUNT,
+                PropState::Alert,
+                Some(format!("PLATE_SCALE {scale}: must be above 0")),
+            ),
+            (Err(e), _) | (_, Err(e)) => {
+                self.camera
+                    .props
+                    .set_state(mount::SIM_MOUNT, PropState::Alert, Some(e))
+            }
+        }
     }
 
     /// A new scene, seed or frame period: rebuild the simulator.
@@ -497,6 +583,8 @@ impl Driver {
                     .stage
                     .stop(&mut self.plant, now, "the simulator was rebuilt");
                 plant.sim.set_refs(refs);
+                let pointing = self.plant.sim.pointing_offset();
+                plant.sim.set_pointing_offset(pointing);
                 self.plant = plant;
                 self.settings = settings;
                 out.extend(self.camera.rebuilt(&self.plant, &self.settings));
