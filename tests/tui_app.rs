@@ -537,6 +537,43 @@ fn theme_key_cycles_the_themes() {
     assert!(r.app.messages.back().unwrap().1.contains("theme: default"));
 }
 
+/// The camera lost while holding (an INDI driver gone): the alarm says so
+/// in the error style, the stage is stopped, and frames coming again clear
+/// it and resume the loop.
+#[test]
+fn camera_lost_alarm_until_frames_come_again() {
+    use smfcouple::core::acquire::Command;
+    let mut r = Rig::new(RenderMode::HalfBlock);
+    r.step(3);
+    r.press(enter());
+    r.step(2);
+    r.press(enter());
+    r.step_until(400, |p| *p == Phase::Holding);
+    let why = "camera indi://127.0.0.1:7624/smfcouple Camera: the device is gone from the server";
+    let fx = r.cl.command(Command::CameraDown(why.into()));
+    assert!(fx.contains(&smfcouple::core::acquire::Effect::StopStage));
+    for (l, m) in messages(&fx) {
+        r.app.push_message(l, m);
+    }
+    r.app.snapshot = Some(r.cl.acq.snapshot().clone());
+    let alarm = layout::alarm(&r.app).unwrap();
+    assert_eq!(
+        alarm,
+        format!("CAMERA LOST · stage stopped until frames come again · {why}")
+    );
+    let buf = r.draw();
+    assert!(buffer_text(&buf).contains("CAMERA LOST · stage stopped"));
+    let cell = &buf[(2, H - 2)];
+    assert_eq!(cell.fg, Theme::default().slots.error);
+    assert!(cell.modifier.contains(ratatui::style::Modifier::REVERSED));
+    for (l, m) in messages(&r.cl.command(Command::CameraUp)) {
+        r.app.push_message(l, m);
+    }
+    r.step(1);
+    assert!(layout::alarm(&r.app).is_none());
+    r.step_until(100, |p| *p == Phase::Holding);
+}
+
 /// The stage link lost while holding: the footer shows the alarm (what
 /// happened, that nothing moves, that the loop comes back by itself), the
 /// panel says DOWN and the phase is safe with the reason; once the link is
@@ -559,7 +596,7 @@ fn stage_link_alarm_while_down_and_gone_when_back() {
     assert!(!s.stage_link_up);
     assert_eq!(s.phase, Phase::Safe(format!("stage link down: {why}")));
     assert_eq!(s.velocity, smfcouple::core::frame::Point::default());
-    let alarm = layout::stage_alarm(&r.app).unwrap();
+    let alarm = layout::alarm(&r.app).unwrap();
     assert_eq!(
         alarm,
         format!("STAGE LINK DOWN · no motion until it is back · {why}")
@@ -580,7 +617,7 @@ fn stage_link_alarm_while_down_and_gone_when_back() {
         r.app.push_message(l, m);
     }
     r.step(1);
-    assert!(layout::stage_alarm(&r.app).is_none());
+    assert!(layout::alarm(&r.app).is_none());
     let text = buffer_text(&r.draw());
     assert!(!text.contains("STAGE LINK DOWN"));
     assert!(

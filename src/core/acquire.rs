@@ -694,6 +694,8 @@ impl Acquisition {
     /// Process one camera frame.
     pub fn frame(&mut self, frame: &Frame) -> Vec<Effect> {
         let mut fx = Vec::new();
+        // A frame is here: whatever said the camera was lost, it is back.
+        self.camera_lost = None;
         let dt = match self.last_t {
             Some(t0) if frame.meta.t > t0 => frame.meta.t - t0,
             _ => self.cfg.frame_period,

@@ -134,7 +134,7 @@ fn draw_image(app: &mut App, area: Rect, buf: &mut Buffer) {
 fn footer(app: &App, area: Rect, buf: &mut Buffer) {
     let s = &app.theme.slots;
     let [msg, hints] = Layout::vertical([Constraint::Length(1), Constraint::Length(1)]).areas(area);
-    if let Some(alarm) = stage_alarm(app) {
+    if let Some(alarm) = alarm(app) {
         // Reversed as well as coloured, so it stands out in monochrome.
         let style = Style::default()
             .fg(s.error)
@@ -164,25 +164,30 @@ fn footer(app: &App, area: Rect, buf: &mut Buffer) {
     Paragraph::new(Line::from(spans)).render(hints, buf);
 }
 
-/// The alarm line while the stage link is down: what happened and what
-/// the tool does about it (the core commands no motion until the link is
-/// back, then resumes the loop by itself).
-pub fn stage_alarm(app: &App) -> Option<String> {
+/// The alarm line while the stage link is down or the camera is lost: what
+/// happened and what the tool does about it (the core commands no motion
+/// until it is back, then resumes the loop by itself).
+pub fn alarm(app: &App) -> Option<String> {
     let snap = app.snapshot.as_ref()?;
+    let reason = match &snap.phase {
+        crate::core::acquire::Phase::Safe(r) => Some(r.as_str()),
+        _ => None,
+    };
+    if let Some(why) = reason.and_then(|r| r.strip_prefix("camera lost: ")) {
+        return Some(format!(
+            "CAMERA LOST · stage stopped until frames come again · {why}"
+        ));
+    }
     if snap.stage_link_up {
         return None;
     }
-    let why = match &snap.phase {
-        crate::core::acquire::Phase::Safe(r) => {
-            r.strip_prefix("stage link down: ").map(str::to_string)
-        }
-        _ => None,
-    };
-    Some(match why {
-        // The essentials first: a narrow terminal cuts the reason.
-        Some(why) => format!("STAGE LINK DOWN · no motion until it is back · {why}"),
-        None => "STAGE LINK DOWN · no motion commanded · reconnecting".to_string(),
-    })
+    Some(
+        match reason.and_then(|r| r.strip_prefix("stage link down: ")) {
+            // The essentials first: a narrow terminal cuts the reason.
+            Some(why) => format!("STAGE LINK DOWN · no motion until it is back · {why}"),
+            None => "STAGE LINK DOWN · no motion commanded · reconnecting".to_string(),
+        },
+    )
 }
 
 /// The help overlay: one line per key-table row.
