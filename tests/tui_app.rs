@@ -7,7 +7,7 @@ use crossterm::event::{KeyCode, KeyEvent, KeyModifiers};
 use ratatui::Terminal;
 use ratatui::backend::TestBackend;
 use ratatui::buffer::Buffer;
-use smfcouple::core::acquire::{AcquireConfig, Phase};
+use smfcouple::core::acquire::{AcquireConfig, Command, Phase};
 use smfcouple::core::closed_loop::ClosedLoop;
 use smfcouple::core::sim::scene::Scene;
 use smfcouple::tui::app::{App, Request};
@@ -98,6 +98,10 @@ fn key(c: char) -> KeyEvent {
         KeyModifiers::NONE
     };
     KeyEvent::new(KeyCode::Char(c), m)
+}
+
+fn esc() -> KeyEvent {
+    KeyEvent::new(KeyCode::Esc, KeyModifiers::NONE)
 }
 
 fn enter() -> KeyEvent {
@@ -335,7 +339,7 @@ fn key_table_has_no_key_twice_and_real_events_dispatch() {
     );
     assert_eq!(
         keys::action_for(&ev(KeyCode::Esc, KeyModifiers::NONE)),
-        Some(Action::Quit)
+        Some(Action::Escape)
     );
     assert_eq!(
         keys::action_for(&ev(KeyCode::Char('T'), KeyModifiers::SHIFT)),
@@ -537,12 +541,94 @@ fn theme_key_cycles_the_themes() {
     assert!(r.app.messages.back().unwrap().1.contains("theme: default"));
 }
 
+/// Esc only closes: pressed on the help while holding it closes the help
+/// and the loop goes on; with the help open no key reaches the sequence
+/// (Enter under it selected a target before).
+#[test]
+fn esc_never_quits_and_keys_do_not_pass_through_the_help() {
+    let mut r = Rig::new(RenderMode::HalfBlock);
+    r.step(3);
+    // Enter under the help selects nothing.
+    assert_eq!(r.press(key('?')), vec![]);
+    assert!(r.app.show_help);
+    assert_eq!(r.press(enter()), vec![]);
+    assert_eq!(r.app.phase(), Phase::Detecting);
+    assert!(r.app.show_help);
+    assert!(
+        r.app
+            .messages
+            .back()
+            .unwrap()
+            .1
+            .contains("? or Esc closes it")
+    );
+    assert_eq!(r.press(esc()), vec![]);
+    assert!(!r.app.show_help);
+    // Now Enter selects.
+    assert!(matches!(
+        r.press(enter()).as_slice(),
+        [Request::Command(Command::Select(_))]
+    ));
+    r.step(2);
+    r.press(enter());
+    r.step_until(400, |p| *p == Phase::Holding);
+    r.press(key('?'));
+    assert_eq!(r.press(esc()), vec![]);
+    assert!(!r.app.show_help);
+    assert_eq!(r.press(esc()), vec![]);
+    r.step(5);
+    assert_eq!(r.app.phase(), Phase::Holding);
+}
+
+/// q while the loop is closed asks first, says what quitting does, and
+/// quits on y or a second q; any other key stays. Before the loop closes,
+/// q quits at once.
+#[test]
+fn quitting_while_holding_asks_first() {
+    let mut r = Rig::new(RenderMode::HalfBlock);
+    r.step(3);
+    r.press(enter());
+    r.step(2);
+    r.press(enter());
+    r.step_until(400, |p| *p == Phase::Holding);
+    assert_eq!(r.press(key('q')), vec![]);
+    let q = r.app.quit_question().unwrap();
+    assert!(
+        q.starts_with("QUIT while holding? the stage is stopped"),
+        "{q}"
+    );
+    let buf = r.draw();
+    assert!(buffer_text(&buf).contains("QUIT while holding?"));
+    let cell = &buf[(2, H - 2)];
+    assert_eq!(cell.fg, Theme::default().slots.warning);
+    assert!(cell.modifier.contains(ratatui::style::Modifier::REVERSED));
+    // Any other key stays (and does nothing else: 't' is not a threshold
+    // step here).
+    let before = r.app.snapshot.as_ref().unwrap().params.threshold;
+    assert_eq!(r.press(key('t')), vec![]);
+    assert!(r.app.quit_question().is_none());
+    r.step(1);
+    assert_eq!(r.app.snapshot.as_ref().unwrap().params.threshold, before);
+    assert_eq!(r.app.phase(), Phase::Holding);
+    // q then y, and q twice, quit; so does Ctrl-C twice.
+    r.press(key('q'));
+    assert_eq!(r.press(key('y')), vec![Request::Quit]);
+    r.press(key('q'));
+    assert_eq!(r.press(key('q')), vec![Request::Quit]);
+    let ctrl_c = KeyEvent::new(KeyCode::Char('c'), KeyModifiers::CONTROL);
+    r.press(ctrl_c);
+    assert_eq!(r.press(ctrl_c), vec![Request::Quit]);
+    // Before the loop closes nothing is at stake: q quits at once.
+    let mut r = Rig::new(RenderMode::HalfBlock);
+    r.step(2);
+    assert_eq!(r.press(key('q')), vec![Request::Quit]);
+}
+
 /// The camera lost while holding (an INDI driver gone): the alarm says so
 /// in the error style, the stage is stopped, and frames coming again clear
 /// it and resume the loop.
 #[test]
 fn camera_lost_alarm_until_frames_come_again() {
-    use smfcouple::core::acquire::Command;
     let mut r = Rig::new(RenderMode::HalfBlock);
     r.step(3);
     r.press(enter());
@@ -580,7 +666,6 @@ fn camera_lost_alarm_until_frames_come_again() {
 /// back the alarm goes and the loop resumes.
 #[test]
 fn stage_link_alarm_while_down_and_gone_when_back() {
-    use smfcouple::core::acquire::Command;
     let mut r = Rig::new(RenderMode::HalfBlock);
     r.step(3);
     r.press(enter());

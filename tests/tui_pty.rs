@@ -152,7 +152,12 @@ fn pick_the_star_confirm_and_reach_holding() {
     p.send(b"?");
     p.wait_for("help", long, |s| s.contains("keys (? to close)"));
     p.send(b"?");
+    // Quitting while holding asks first.
     p.send(b"q");
+    p.wait_for("the quit question", long, |s| {
+        s.contains("QUIT while holding?")
+    });
+    p.send(b"y");
     let status = p.wait_exit(Duration::from_secs(30));
     assert!(status.success(), "{status:?}");
     p.drained();
@@ -322,7 +327,7 @@ fn run_over_a_stage_server_alarms_when_it_dies_and_resumes() {
         s.contains("stage link up") && !s.contains("STAGE LINK DOWN")
     });
     p.wait_for("holding again", long, |s| state_is(s, "holding"));
-    p.send(b"q");
+    p.send(b"qq");
     let status = p.wait_exit(Duration::from_secs(30));
     assert!(status.success(), "{status:?}");
     again.kill().unwrap();

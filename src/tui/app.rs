@@ -96,6 +96,9 @@ pub struct App {
     pub replay: Option<ReplayInfo>,
     /// The frame number being typed after the jump key.
     pub jump: Option<String>,
+    /// Quitting was asked for while the loop is closed: the next key says
+    /// whether (y or q again) or not (any other).
+    pub confirm_quit: bool,
 }
 
 impl App {
@@ -125,6 +128,7 @@ impl App {
             mode,
             stretch: Self::default_stretch(),
             colormap,
+            confirm_quit: false,
             show_help: false,
             paused: false,
             messages: VecDeque::new(),
@@ -254,10 +258,33 @@ impl App {
 
     /// A key pressed: what the source must do (the view changes here).
     pub fn handle_key(&mut self, ev: &KeyEvent) -> Vec<Request> {
+        if self.confirm_quit {
+            return self.confirm_key(ev);
+        }
         if self.jump.is_some() {
             return self.jump_key(ev);
         }
-        match keys::binding_for(ev) {
+        let binding = keys::binding_for(ev);
+        if self.show_help {
+            // Nothing passes through the help: it closes, or quitting is
+            // asked for; other keys are refused with what closes it.
+            return match binding.map(|b| b.action) {
+                Some(Action::Help | Action::Escape) => {
+                    self.show_help = false;
+                    self.dirty = true;
+                    Vec::new()
+                }
+                Some(Action::Quit) => {
+                    self.show_help = false;
+                    self.act(Action::Quit)
+                }
+                _ => {
+                    self.push_message(Level::Warn, "the help is open: ? or Esc closes it".into());
+                    Vec::new()
+                }
+            };
+        }
+        match binding {
             Some(b) if b.when == keys::When::Replay && self.replay.is_none() => Vec::new(),
             Some(b) => {
                 let phase = self.phase();
@@ -272,6 +299,31 @@ impl App {
             }
             None => Vec::new(),
         }
+    }
+
+    /// The key after quitting was asked for: y or q quits, anything else
+    /// stays.
+    fn confirm_key(&mut self, ev: &KeyEvent) -> Vec<Request> {
+        use crossterm::event::KeyCode;
+        self.confirm_quit = false;
+        self.dirty = true;
+        let again = matches!(keys::action_for(ev), Some(Action::Quit));
+        if matches!(ev.code, KeyCode::Char('y') | KeyCode::Char('Y')) || again {
+            vec![Request::Quit]
+        } else {
+            self.push_message(Level::Info, "not quitting: the loop goes on".into());
+            Vec::new()
+        }
+    }
+
+    /// The question while quitting waits for a yes: what quitting does.
+    pub fn quit_question(&self) -> Option<String> {
+        self.confirm_quit.then(|| {
+            format!(
+                "QUIT while {}? the stage is stopped and the loop ends · y or q quits, any other key stays",
+                self.phase().name().replace('_', " ")
+            )
+        })
     }
 
     /// A key while a frame number is typed: digits, Backspace, Enter
@@ -307,7 +359,25 @@ impl App {
         let cmd = |c: Command| vec![Request::Command(c)];
         let phase = self.phase();
         match action {
-            Action::Quit => vec![Request::Quit],
+            Action::Quit => {
+                // Closing the loop took the operator a minute; one stray
+                // key must not undo it.
+                let closed = matches!(
+                    phase,
+                    Phase::Identified | Phase::Aligning | Phase::Holding | Phase::Safe(_)
+                ) && self.replay.is_none();
+                if closed {
+                    self.confirm_quit = true;
+                    Vec::new()
+                } else {
+                    vec![Request::Quit]
+                }
+            }
+            Action::Escape => {
+                self.show_help = false;
+                self.jump = None;
+                Vec::new()
+            }
             Action::Help => {
                 self.show_help = !self.show_help;
                 Vec::new()

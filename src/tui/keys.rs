@@ -10,7 +10,10 @@ use crossterm::event::{KeyCode, KeyEvent, KeyModifiers};
 /// What a key asks the interface to do.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 pub enum Action {
+    /// Quit; while the loop is closed, only once confirmed.
     Quit,
+    /// Close the help or cancel a question; never quits.
+    Escape,
     Help,
     NextCandidate,
     PrevCandidate,
@@ -442,10 +445,18 @@ pub const KEYS: &[Binding] = &[
         true,
     ),
     row(
-        &[ch('q'), code(KeyCode::Esc), ctrl('c')],
+        &[code(KeyCode::Esc)],
+        A::Escape,
+        "close",
+        "close the help, cancel a question (never quits)",
+        W::Always,
+        false,
+    ),
+    row(
+        &[ch('q'), ctrl('c')],
         A::Quit,
         "quit",
-        "quit (the stage is stopped)",
+        "quit (the stage is stopped; asks first while the loop is closed)",
         W::Always,
         true,
     ),

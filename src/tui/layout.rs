@@ -134,7 +134,12 @@ fn draw_image(app: &mut App, area: Rect, buf: &mut Buffer) {
 fn footer(app: &App, area: Rect, buf: &mut Buffer) {
     let s = &app.theme.slots;
     let [msg, hints] = Layout::vertical([Constraint::Length(1), Constraint::Length(1)]).areas(area);
-    if let Some(alarm) = alarm(app) {
+    if let Some(q) = app.quit_question() {
+        let style = Style::default()
+            .fg(s.warning)
+            .add_modifier(Modifier::BOLD | Modifier::REVERSED);
+        Paragraph::new(Span::styled(format!(" {q} "), style)).render(msg, buf);
+    } else if let Some(alarm) = alarm(app) {
         // Reversed as well as coloured, so it stands out in monochrome.
         let style = Style::default()
             .fg(s.error)
