@@ -541,6 +541,60 @@ fn theme_key_cycles_the_themes() {
     assert!(r.app.messages.back().unwrap().1.contains("theme: default"));
 }
 
+/// Two quick Enters (the second before any frame says the target is
+/// selected) select and confirm; the footer asks for the second. Tab in
+/// between picks another candidate to select instead.
+#[test]
+fn a_quick_double_enter_confirms() {
+    let mut r = Rig::new(RenderMode::HalfBlock);
+    r.step(3);
+    assert!(matches!(
+        r.press(enter()).as_slice(),
+        [Request::Command(Command::Select(_))]
+    ));
+    assert!(buffer_text(&r.draw()).contains("Enter again to confirm"));
+    // No frame in between: the phase on screen is still detecting.
+    assert_eq!(r.app.phase(), Phase::Detecting);
+    assert_eq!(r.press(enter()), vec![Request::Command(Command::Confirm)]);
+    assert!(!buffer_text(&r.draw()).contains("Enter again to confirm"));
+    r.step_until(200, |p| *p == Phase::Holding);
+    assert_eq!(r.app.phase(), Phase::Holding);
+    // Tab after the first Enter: the next Enter selects the new one.
+    let mut r = Rig::new(RenderMode::HalfBlock);
+    r.step(3);
+    r.press(enter());
+    r.press(KeyEvent::new(KeyCode::Tab, KeyModifiers::NONE));
+    assert!(matches!(
+        r.press(enter()).as_slice(),
+        [Request::Command(Command::Select(_))]
+    ));
+}
+
+/// `f` before confirming used to leave the sequence waiting forever for
+/// frames without the references: confirming switches them off for the
+/// sky frames, then on, and the loop closes.
+#[test]
+fn references_on_before_confirming_is_no_dead_end() {
+    let mut r = Rig::new(RenderMode::HalfBlock);
+    r.step(3);
+    r.press(enter());
+    r.step(2);
+    r.press(key('f'));
+    r.step(3);
+    assert!(r.app.snapshot.as_ref().unwrap().refs_on);
+    r.press(enter());
+    assert!(
+        r.app
+            .messages
+            .iter()
+            .any(|(_, m)| m.contains("references off for the sky frames")),
+        "{:?}",
+        r.app.messages
+    );
+    let k = r.step_until(400, |p| *p == Phase::Holding);
+    assert_eq!(r.app.phase(), Phase::Holding, "after {k} frames");
+}
+
 /// Esc only closes: pressed on the help while holding it closes the help
 /// and the loop goes on; with the help open no key reaches the sequence
 /// (Enter under it selected a target before).

@@ -525,9 +525,21 @@ impl Acquisition {
             Command::Confirm => match (&self.phase, &self.target) {
                 (Phase::TargetSelected, Some(_)) => {
                     self.confirmed = true;
-                    fx.push(info(
-                        "target confirmed: collecting frames before the references go on",
-                    ));
+                    if self.refs_on {
+                        // The references are found as what lights up when
+                        // they go on: the sky frames before must be dark.
+                        self.refs_on = false;
+                        self.before.clear();
+                        self.settle_left = self.cfg.ref_settle_frames;
+                        fx.push(Effect::SetRefs(false));
+                        fx.push(info(
+                            "target confirmed: references off for the sky frames, then on to find them",
+                        ));
+                    } else {
+                        fx.push(info(
+                            "target confirmed: collecting frames before the references go on",
+                        ));
+                    }
                 }
                 _ => fx.push(warn("nothing to confirm: select a candidate first")),
             },
@@ -545,6 +557,7 @@ impl Acquisition {
                 if matches!(self.phase, Phase::Detecting | Phase::TargetSelected) {
                     self.refs_on = on;
                     self.before.clear();
+                    self.settle_left = if on { 0 } else { self.cfg.ref_settle_frames };
                     fx.push(Effect::SetRefs(on));
                 } else {
                     fx.push(warn("the references are under the sequence's control now"));
@@ -758,7 +771,17 @@ impl Acquisition {
             Phase::Detecting | Phase::Failed(_) => {}
             Phase::TargetSelected => {
                 self.follow_target(&image, true, &mut fx);
-                if !refs_lit {
+                // Frames that do not say whether the references are lit
+                // wait out the switch before they count as dark.
+                let dark = match frame.meta.refs_on {
+                    Some(on) => !on,
+                    None if self.settle_left > 0 && !self.refs_on => {
+                        self.settle_left -= 1;
+                        false
+                    }
+                    None => !refs_lit,
+                };
+                if dark {
                     push_bounded(&mut self.before, image.clone(), self.cfg.ref_frames);
                 }
                 if self.confirmed && self.before.len() >= self.cfg.ref_frames {

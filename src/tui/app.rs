@@ -99,6 +99,8 @@ pub struct App {
     /// Quitting was asked for while the loop is closed: the next key says
     /// whether (y or q again) or not (any other).
     pub confirm_quit: bool,
+    /// Enter selected a candidate: the next Enter confirms it.
+    pub select_sent: bool,
 }
 
 impl App {
@@ -128,6 +130,7 @@ impl App {
             mode,
             stretch: Self::default_stretch(),
             colormap,
+            select_sent: false,
             confirm_quit: false,
             show_help: false,
             paused: false,
@@ -187,6 +190,9 @@ impl App {
             &self.stretch,
             DEFAULT_LEVELS,
         ));
+        if !matches!(u.snapshot.phase, Phase::Detecting | Phase::TargetSelected) {
+            self.select_sent = false;
+        }
         self.snapshot = Some(u.snapshot);
         self.last_row = Some(u.telemetry);
         self.frame = Some(u.frame);
@@ -383,6 +389,8 @@ impl App {
                 Vec::new()
             }
             Action::NextCandidate | Action::PrevCandidate => {
+                // Another candidate: the next Enter selects it.
+                self.select_sent = false;
                 let n = self.candidates_len();
                 if n > 0 {
                     let k = if action == Action::NextCandidate {
@@ -396,13 +404,20 @@ impl App {
             }
             Action::SelectOrConfirm => {
                 let selected = self.snapshot.as_ref().and_then(|s| s.selected);
-                if self.candidates_len() == 0 {
+                if self.select_sent {
+                    // The second Enter confirms, however quickly it follows
+                    // the first (before any frame says the target is
+                    // selected) and whatever the blob does meanwhile.
+                    self.select_sent = false;
+                    cmd(Command::Confirm)
+                } else if self.candidates_len() == 0 {
                     self.push_message(Level::Warn, "no candidate to select".into());
                     Vec::new()
                 } else if phase == Phase::TargetSelected && selected == Some(self.highlight) {
                     cmd(Command::Confirm)
                 } else {
                     self.highlight_on_target = true;
+                    self.select_sent = true;
                     cmd(Command::Select(self.highlight))
                 }
             }

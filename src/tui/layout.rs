@@ -154,6 +154,19 @@ fn footer(app: &App, area: Rect, buf: &mut Buffer) {
         Paragraph::new(Span::styled(format!(" {text}"), Style::default().fg(fg))).render(msg, buf);
     }
     let mut spans = vec![Span::raw(" ")];
+    if app.select_sent {
+        // The step that moves the sequence on, first.
+        spans.push(Span::styled(
+            "Enter",
+            Style::default()
+                .fg(s.selection)
+                .add_modifier(Modifier::BOLD),
+        ));
+        spans.push(Span::styled(
+            " again to confirm  ",
+            Style::default().fg(s.text).add_modifier(Modifier::BOLD),
+        ));
+    }
     for (key, hint) in keys::footer_hints_for(&app.phase(), app.replay.is_some()) {
         spans.push(Span::styled(
             key,
