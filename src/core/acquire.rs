@@ -1181,8 +1181,34 @@ impl Acquisition {
 
     fn set_phase(&mut self, p: Phase, fx: &mut Vec<Effect>) {
         if self.phase != p {
-            fx.push(info(&format!("{} → {}", self.phase.name(), p.name())));
+            fx.push(info(&self.news(&p)));
             self.phase = p;
+        }
+    }
+
+    /// A change of phase in the operator's words (the event log keeps the
+    /// phases' names).
+    fn news(&self, to: &Phase) -> String {
+        let moving = match self.cfg.actuator {
+            Actuator::Fiber => "the fiber moves onto the star",
+            Actuator::Star => "guide pulses move the star onto the fiber",
+        };
+        match (&self.phase, to) {
+            (_, Phase::Detecting) => "back to detecting: choose a target (Tab, Enter)".into(),
+            (_, Phase::TargetSelected) => "target selected: Enter again to confirm".into(),
+            (_, Phase::ReferencesOn) => "references on: finding them".into(),
+            (_, Phase::Identified) => "references identified: a starts the alignment".into(),
+            (Phase::Identified, Phase::Aligning) => {
+                format!("references identified; aligning: {moving}")
+            }
+            (Phase::Holding, Phase::Aligning) => {
+                "the fiber drifted off the star: aligning again".into()
+            }
+            (Phase::Safe(_), Phase::Aligning) => format!("loop resumed; aligning: {moving}"),
+            (_, Phase::Aligning) => format!("aligning: {moving}"),
+            (_, Phase::Holding) => "holding: the fiber is on the star".into(),
+            (_, Phase::Safe(r)) => format!("safe: {r}"),
+            (_, Phase::Failed(r)) => format!("failed: {r}"),
         }
     }
 
