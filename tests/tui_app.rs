@@ -541,6 +541,53 @@ fn theme_key_cycles_the_themes() {
     assert!(r.app.messages.back().unwrap().1.contains("theme: default"));
 }
 
+/// Holding `t` down has a floor: once a search finds more candidates than
+/// the list keeps (noise), the threshold is not lowered further and says
+/// why; the list keeps the brightest, and the panel says how many it found.
+#[test]
+fn lowering_the_threshold_stops_where_noise_fills_the_list() {
+    let mut r = Rig::new(RenderMode::HalfBlock);
+    r.step(2);
+    for _ in 0..60 {
+        r.press(key('t'));
+        r.step(1);
+    }
+    let sn = r.app.snapshot.clone().unwrap();
+    let floor = sn.params.threshold;
+    println!("threshold {floor:.2} ADU, {} found", sn.candidates_found);
+    assert!(floor > 1.0, "{floor}");
+    assert!(sn.candidates.len() <= 100);
+    assert!(sn.candidates_found > 100, "{}", sn.candidates_found);
+    assert!(
+        r.app
+            .messages
+            .iter()
+            .any(|(_, m)| m.starts_with("threshold kept at")),
+        "{:?}",
+        r.app.messages
+    );
+    for _ in 0..10 {
+        r.press(key('t'));
+        r.step(1);
+    }
+    assert_eq!(r.app.snapshot.as_ref().unwrap().params.threshold, floor);
+    let text = buffer_text(&r.draw());
+    assert!(
+        text.contains(&format!(
+            "candidates 100 of {}",
+            r.app.snapshot.as_ref().unwrap().candidates_found
+        )),
+        "{text}"
+    );
+    assert!(text.contains("LoG ≥"));
+    // Raising it again brings the list back.
+    for _ in 0..30 {
+        r.press(key('T'));
+    }
+    r.step(1);
+    assert!(r.app.snapshot.as_ref().unwrap().candidates_found <= 100);
+}
+
 /// Two quick Enters (the second before any frame says the target is
 /// selected) select and confirm; the footer asks for the second. Tab in
 /// between picks another candidate to select instead.

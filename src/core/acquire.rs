@@ -65,6 +65,10 @@ impl std::str::FromStr for AutoSelect {
     }
 }
 
+/// Bounds of the detection threshold the keys step through, ADU.
+pub const MIN_THRESHOLD: f64 = 0.1;
+pub const MAX_THRESHOLD: f64 = 1e6;
+
 /// What the loop's velocity commands move.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -141,6 +145,10 @@ pub struct AcquireConfig {
     /// searched every 50th frame while the target is followed on every one
     /// (the aperture centroid needs no search). 0: every frame.
     pub candidate_interval: f64,
+    /// Candidates kept in the list, the brightest; lowering the threshold
+    /// is refused once a search finds more (at that point noise fills the
+    /// list and the search slows down).
+    pub max_candidates: usize,
 }
 
 impl Default for AcquireConfig {
@@ -177,6 +185,7 @@ impl Default for AcquireConfig {
             mfd: 9.0,
             frame_period: 0.05,
             candidate_interval: 0.05,
+            max_candidates: 100,
         }
     }
 }
@@ -304,8 +313,11 @@ pub struct Snapshot {
     pub t: f64,
     pub phase: Phase,
     pub params: LogParams,
-    /// Candidates of the last full detection, brightest first.
+    /// Candidates of the last full detection, brightest first, at most
+    /// `max_candidates`.
     pub candidates: Vec<Blob>,
+    /// How many that detection found.
+    pub candidates_found: usize,
     pub selected: Option<usize>,
     pub target: Option<TargetTrack>,
     /// Tracked reference-spot positions once identified.
@@ -346,6 +358,7 @@ pub struct Acquisition {
     phase: Phase,
     hot: HotPixels,
     candidates: Vec<Blob>,
+    candidates_found: usize,
     selected: Option<usize>,
     pending_select: Option<AutoSelect>,
     target: Option<TargetTrack>,
@@ -432,6 +445,7 @@ impl Acquisition {
             phase: Phase::Detecting,
             params: cfg.detect.clone(),
             candidates: Vec::new(),
+            candidates_found: 0,
             selected: None,
             target: None,
             references: None,
@@ -451,6 +465,7 @@ impl Acquisition {
             phase: Phase::Detecting,
             hot,
             candidates: Vec::new(),
+            candidates_found: 0,
             selected: None,
             pending_select: None,
             target: None,
@@ -506,10 +521,19 @@ impl Acquisition {
             // New settings: the next frame is searched with them.
             self.last_full_t = None;
         }
+        let crowded = self.candidates_found > self.cfg.max_candidates;
         let p = &mut self.cfg.detect;
         match cmd {
-            Command::RaiseThreshold => p.threshold *= self.cfg.threshold_step,
-            Command::LowerThreshold => p.threshold /= self.cfg.threshold_step,
+            Command::RaiseThreshold => {
+                p.threshold = (p.threshold * self.cfg.threshold_step).min(MAX_THRESHOLD)
+            }
+            Command::LowerThreshold if crowded => fx.push(warn(&format!(
+                "threshold kept at {:.1} ADU: {} candidates already (the list shows the brightest {}); noise fills the list below",
+                p.threshold, self.candidates_found, self.cfg.max_candidates
+            ))),
+            Command::LowerThreshold => {
+                p.threshold = (p.threshold / self.cfg.threshold_step).max(MIN_THRESHOLD)
+            }
             Command::RaiseMinSigma => {
                 p.min_sigma = (p.min_sigma + self.cfg.sigma_step).min(p.max_sigma)
             }
@@ -758,6 +782,8 @@ impl Acquisition {
                 Ok(d) => {
                     let mut blobs = d.blobs;
                     blobs.sort_by(|a, b| b.brightness.total_cmp(&a.brightness));
+                    self.candidates_found = blobs.len();
+                    blobs.truncate(self.cfg.max_candidates);
                     self.candidates = blobs;
                 }
                 Err(e) => fx.push(Effect::Message(Level::Error, e.to_string())),
@@ -1237,6 +1263,7 @@ impl Acquisition {
         s.phase = self.phase.clone();
         s.params = self.cfg.detect.clone();
         s.candidates = self.candidates.clone();
+        s.candidates_found = self.candidates_found;
         s.selected = self.selected;
         s.target = self.target.clone();
         s.references = self.tracker.as_ref().map(|t| t.positions());

@@ -109,7 +109,7 @@ pub fn render(app: &App, area: Rect, buf: &mut Buffer) {
         let p = &sn.params;
         let r2 = std::f64::consts::SQRT_2;
         lines.push(kv(
-            "min I",
+            "LoG ≥",
             format!(
                 "{:.1} ADU  r {:.2}–{:.2} px",
                 p.threshold,
@@ -244,8 +244,15 @@ fn candidate_list(
     lines: &mut Vec<Line<'static>>,
 ) {
     let s = &app.theme.slots;
+    // The list's intensity is the blob's mean in its disc, not the
+    // detection threshold's LoG response: named apart.
+    let count = if sn.candidates_found > sn.candidates.len() {
+        format!("{} of {}", sn.candidates.len(), sn.candidates_found)
+    } else {
+        format!("{}", sn.candidates.len())
+    };
     lines.push(Line::from(Span::styled(
-        format!("candidates {:<3}     I ADU   r px", sn.candidates.len()),
+        format!("candidates {count:<7} mean ADU r px"),
         Style::default().fg(s.muted),
     )));
     let room = (height as usize).saturating_sub(lines.len());
