@@ -541,6 +541,46 @@ fn theme_key_cycles_the_themes() {
     assert!(r.app.messages.back().unwrap().1.contains("theme: default"));
 }
 
+/// The footer always shows `? help` and `q quit`, in every phase, at 80×24
+/// (the documented minimum), 120×40 and 200×60; the other hints that fit
+/// whole come before them.
+#[test]
+fn the_footer_always_shows_help_and_quit() {
+    let mut r = Rig::new(RenderMode::HalfBlock);
+    let footer = |r: &mut Rig, w: u16, h: u16| {
+        let mut term = Terminal::new(TestBackend::new(w, h)).unwrap();
+        term.draw(|f| layout::draw(&mut r.app, f)).unwrap();
+        let text = buffer_text(term.backend().buffer());
+        text.lines().nth(h as usize - 1).unwrap_or("").to_string()
+    };
+    let mut seen = Vec::new();
+    let mut check = |r: &mut Rig| {
+        for (w, h) in [(80, 24), (120, 40), (200, 60)] {
+            let line = footer(r, w, h);
+            assert!(
+                line.contains("? help") && line.contains("q quit"),
+                "{:?} at {w}×{h}: {line:?}",
+                r.app.phase()
+            );
+            assert!(!line.trim_end().ends_with("q qu"), "{line:?}");
+        }
+        seen.push(r.app.phase());
+    };
+    r.step(3);
+    check(&mut r);
+    r.press(enter());
+    r.step(1);
+    check(&mut r);
+    r.press(enter());
+    r.step_until(30, |p| *p == Phase::ReferencesOn);
+    check(&mut r);
+    r.step_until(400, |p| *p == Phase::Aligning);
+    check(&mut r);
+    r.step_until(400, |p| *p == Phase::Holding);
+    check(&mut r);
+    assert_eq!(seen.len(), 5);
+}
+
 /// Holding `t` down has a floor: once a search finds more candidates than
 /// the list keeps (noise), the threshold is not lowered further and says
 /// why; the list keeps the brightest, and the panel says how many it found.

@@ -167,7 +167,10 @@ fn footer(app: &App, area: Rect, buf: &mut Buffer) {
             Style::default().fg(s.text).add_modifier(Modifier::BOLD),
         ));
     }
-    for (key, hint) in keys::footer_hints_for(&app.phase(), app.replay.is_some()) {
+    for (key, hint) in fitting_hints(
+        keys::footer_hints_for(&app.phase(), app.replay.is_some()),
+        (hints.width as usize).saturating_sub(spans.iter().map(|s| s.width()).sum()),
+    ) {
         spans.push(Span::styled(
             key,
             Style::default()
@@ -180,6 +183,34 @@ fn footer(app: &App, area: Rect, buf: &mut Buffer) {
         ));
     }
     Paragraph::new(Line::from(spans)).render(hints, buf);
+}
+
+/// The footer's hints that fit in `width` cells: help and quit always
+/// (they come last in the key table), the others in table order as long
+/// as they fit whole.
+pub fn fitting_hints(
+    all: Vec<(String, &'static str)>,
+    width: usize,
+) -> Vec<(String, &'static str)> {
+    let cells = |h: &(String, &str)| h.0.chars().count() + h.1.chars().count() + 3;
+    let essential = |h: &(String, &str)| matches!(h.1, "help" | "quit");
+    let mut left = width.saturating_sub(all.iter().filter(|h| essential(h)).map(cells).sum());
+    all.into_iter()
+        .filter(|h| {
+            if essential(h) {
+                return true;
+            }
+            let c = cells(h);
+            if c <= left {
+                left -= c;
+                true
+            } else {
+                // Later ones that fit still go in, so a long hint does not
+                // hide every short one after it.
+                false
+            }
+        })
+        .collect()
 }
 
 /// The alarm line while the stage link is down or the camera is lost: what
