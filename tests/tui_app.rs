@@ -541,6 +541,38 @@ fn theme_key_cycles_the_themes() {
     assert!(r.app.messages.back().unwrap().1.contains("theme: default"));
 }
 
+/// The bell: silent through a normal acquisition, once when the stage
+/// link goes down while holding (a safe stop), once when the camera is
+/// lost, never with the bell off.
+#[test]
+fn the_bell_rings_once_for_what_needs_the_observer() {
+    let mut r = Rig::new(RenderMode::HalfBlock);
+    r.step(3);
+    r.press(enter());
+    r.step(2);
+    r.press(enter());
+    r.step_until(400, |p| *p == Phase::Holding);
+    r.step(3);
+    assert!(
+        !r.app.take_bell(),
+        "the bell rang during a normal acquisition"
+    );
+    r.cl.command(Command::StageLinkDown("connection reset".into()));
+    r.step(1);
+    assert!(r.app.take_bell());
+    assert!(!r.app.take_bell(), "once per event");
+    r.step(3);
+    assert!(!r.app.take_bell());
+    r.cl.command(Command::StageLinkUp);
+    r.step_until(200, |p| *p == Phase::Holding);
+    assert!(!r.app.take_bell());
+    // With --no-bell: the same event, no bell.
+    r.app.bell = false;
+    r.cl.command(Command::StageLinkDown("connection reset".into()));
+    r.step(1);
+    assert!(!r.app.take_bell());
+}
+
 /// The footer always shows `? help` and `q quit`, in every phase, at 80×24
 /// (the documented minimum), 120×40 and 200×60; the other hints that fit
 /// whole come before them.

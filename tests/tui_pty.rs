@@ -313,11 +313,19 @@ fn run_over_a_stage_server_alarms_when_it_dies_and_resumes() {
     assert!(p.screen().contains("stage link up"), "{}", p.screen());
     assert!(!p.screen().contains("STAGE LINK DOWN"));
 
+    let bells = |p: &Pty| p.raw.lock().unwrap().iter().filter(|b| **b == 0x07).count();
+    assert_eq!(bells(&p), 0, "a bell during a normal acquisition");
     server.kill().unwrap();
     server.wait().unwrap();
     p.wait_for("the alarm", long, |s| {
         s.contains("STAGE LINK DOWN · no motion until it is back") && state_is(s, "safe")
     });
+    // The terminal bell rang for it (BEL on the terminal).
+    let t0 = Instant::now();
+    while bells(&p) == 0 && t0.elapsed() < Duration::from_secs(10) {
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    assert!(bells(&p) >= 1);
     assert!(p.screen().contains("stage link DOWN"), "{}", p.screen());
     let at = fiber_on_screen(&p.screen()).expect("the fiber position on the panel");
 

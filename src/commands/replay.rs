@@ -48,6 +48,10 @@ pub struct Args {
     /// Image rendering: half-block (colour) or braille (low bandwidth).
     #[arg(long, value_enum, default_value_t = crate::commands::run::Render::Halfblock)]
     pub render: crate::commands::run::Render,
+    /// No terminal bell when the replayed sequence loses lock, stops safe
+    /// or fails.
+    #[arg(long)]
+    pub no_bell: bool,
 }
 
 /// The scripted operator of a replay.
@@ -104,6 +108,7 @@ pub fn run(a: &Args) -> anyhow::Result<()> {
     app.themes = themes;
     app.mfd = mfd;
     app.paused = a.paused;
+    app.bell = !a.no_bell;
     // Replay keys from the start, before the first frame arrives.
     app.replay = Some(ReplayInfo {
         position: 0,

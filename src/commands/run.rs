@@ -27,6 +27,10 @@ pub struct Args {
     /// Image rendering: half-block (colour) or braille (low bandwidth).
     #[arg(long, value_enum, default_value_t = Render::Halfblock)]
     pub render: Render,
+    /// No terminal bell on loss of lock, a safe stop (target lost, stage
+    /// link down, camera lost) or a failed run.
+    #[arg(long)]
+    pub no_bell: bool,
     /// Seconds between frames (default: the scene's frame period; 0 runs
     /// as fast as the machine allows).
     #[arg(long)]
@@ -63,6 +67,7 @@ impl Default for Args {
             seed: 1,
             theme: "default".into(),
             render: Render::Halfblock,
+            no_bell: false,
             frame_period: None,
             record: None,
             stage: None,
@@ -156,6 +161,7 @@ pub fn run(a: &Args) -> anyhow::Result<()> {
     let mut app = App::new(theme, truecolor, mode);
     app.themes = themes;
     app.mfd = mfd;
+    app.bell = !a.no_bell;
     let source = match camera {
         Some(cam) => crate::runtime::Source::Indi(Box::new(cam)),
         None => crate::runtime::Source::Simulator(Box::new(Simulator::new(scene, a.seed)?)),

@@ -101,6 +101,10 @@ pub struct App {
     pub confirm_quit: bool,
     /// Enter selected a candidate: the next Enter confirms it.
     pub select_sent: bool,
+    /// Ring the terminal bell on the events that need the observer.
+    pub bell: bool,
+    /// Such an event happened since the bell last rang.
+    pub bell_due: bool,
 }
 
 impl App {
@@ -130,6 +134,8 @@ impl App {
             mode,
             stretch: Self::default_stretch(),
             colormap,
+            bell: true,
+            bell_due: false,
             select_sent: false,
             confirm_quit: false,
             show_help: false,
@@ -192,6 +198,11 @@ impl App {
         ));
         if !matches!(u.snapshot.phase, Phase::Detecting | Phase::TargetSelected) {
             self.select_sent = false;
+        }
+        if let Some(before) = &self.snapshot
+            && needs_the_observer(before, &u.snapshot)
+        {
+            self.bell_due = true;
         }
         self.snapshot = Some(u.snapshot);
         self.last_row = Some(u.telemetry);
@@ -320,6 +331,12 @@ impl App {
             self.push_message(Level::Info, "not quitting: the loop goes on".into());
             Vec::new()
         }
+    }
+
+    /// Whether to ring the bell now (once per event; never with the bell
+    /// off).
+    pub fn take_bell(&mut self) -> bool {
+        std::mem::take(&mut self.bell_due) && self.bell
     }
 
     /// The question while quitting waits for a yes: what quitting does.
@@ -663,4 +680,20 @@ impl App {
         }
         marks
     }
+}
+
+/// A change from `before` to `now` the observer must hear about: lock lost
+/// (holding to aligning), a safe stop (target lost, stage link down,
+/// camera lost), a failed run, or the stage link going down.
+pub fn needs_the_observer(before: &Snapshot, now: &Snapshot) -> bool {
+    let lock_lost = before.phase == Phase::Holding && now.phase == Phase::Aligning;
+    // Entering safe or failed (not a safe state's reason changing).
+    let stopped = match (&before.phase, &now.phase) {
+        (Phase::Safe(_) | Phase::Failed(_), Phase::Safe(_)) => false,
+        (Phase::Failed(_), Phase::Failed(_)) => false,
+        (_, Phase::Safe(_) | Phase::Failed(_)) => true,
+        _ => false,
+    };
+    let link_down = before.stage_link_up && !now.stage_link_up;
+    lock_lost || stopped || link_down
 }

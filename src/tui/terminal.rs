@@ -452,6 +452,13 @@ pub fn run(mut app: App, link: &Link) -> io::Result<Ended> {
                 {
                     return Ok(Ended::TerminalLost(format!("drawing: {e}")));
                 }
+                if app.take_bell() {
+                    // BEL: the observer may be looking elsewhere.
+                    use std::io::Write;
+                    if let Err(e) = session.terminal.backend_mut().write_all(b"\x07") {
+                        return Ok(Ended::TerminalLost(format!("ringing the bell: {e}")));
+                    }
+                }
                 session.out.commit();
                 last_draw = Instant::now();
             }
