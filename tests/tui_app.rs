@@ -541,6 +541,35 @@ fn theme_key_cycles_the_themes() {
     assert!(r.app.messages.back().unwrap().1.contains("theme: default"));
 }
 
+/// Reference marks: solid circles where measured on the frame, dotted
+/// where only predicted.
+#[test]
+fn predicted_references_look_different_from_measured_ones() {
+    use smfcouple::tui::overlay::{Role, Shape};
+    let mut r = Rig::new(RenderMode::HalfBlock);
+    r.step(3);
+    r.press(enter());
+    r.step(2);
+    r.press(enter());
+    r.step_until(400, |p| *p == Phase::Holding);
+    let refs = |r: &Rig| -> Vec<Shape> {
+        r.app
+            .marks()
+            .into_iter()
+            .filter(|m| m.role == Role::Reference)
+            .map(|m| m.shape)
+            .collect()
+    };
+    assert_eq!(
+        r.app.snapshot.as_ref().unwrap().tracked_by_measurement,
+        Some(true)
+    );
+    assert!(refs(&r).iter().all(|s| matches!(s, Shape::Circle { .. })));
+    assert_eq!(refs(&r).len(), 3);
+    r.app.snapshot.as_mut().unwrap().tracked_by_measurement = Some(false);
+    assert!(refs(&r).iter().all(|s| matches!(s, Shape::Dotted { .. })));
+}
+
 /// The bell: silent through a normal acquisition, once when the stage
 /// link goes down while holding (a safe stop), once when the camera is
 /// lost, never with the bell off.

@@ -668,8 +668,13 @@ impl App {
             marks.push(Mark::selection(b.centroid, b.radius));
         }
         if let Some(r) = &s.references {
+            let predicted = s.tracked_by_measurement == Some(false);
             for p in r {
-                marks.push(Mark::reference(*p, 2.5));
+                marks.push(if predicted {
+                    Mark::predicted_reference(*p, 2.5)
+                } else {
+                    Mark::reference(*p, 2.5)
+                });
             }
         }
         if let Some(f) = s.fiber {

@@ -42,6 +42,9 @@ pub enum Shape {
     Diamond { r: f64 },
     /// A double ring just outside a circle of radius `r`: the selection.
     Ring { r: f64 },
+    /// A dotted circle (every other dot of a circle): a position predicted,
+    /// not measured on this frame.
+    Dotted { r: f64 },
 }
 
 /// One overlay mark.
@@ -73,6 +76,12 @@ impl Mark {
     /// A reference-fiber spot.
     pub fn reference(at: Point, r: f64) -> Self {
         Self::new(at, Shape::Circle { r }, Role::Reference)
+    }
+
+    /// A reference-fiber spot where the tracker predicts it (not measured
+    /// on this frame): dotted, so the two never look alike.
+    pub fn predicted_reference(at: Point, r: f64) -> Self {
+        Self::new(at, Shape::Dotted { r }, Role::Reference)
     }
 
     /// The filtered target centroid.
@@ -111,6 +120,20 @@ impl Mark {
         };
         match self.shape {
             Shape::Circle { r } => circle(cu, cv, (r * zoom).max(1.5), out),
+            Shape::Dotted { r } => {
+                let start = out.len();
+                circle(cu, cv, (r * zoom).max(2.5), out);
+                let mut k = 0;
+                let mut i = start;
+                out.retain(|_| {
+                    let keep = i < start || {
+                        k += 1;
+                        k % 2 == 1
+                    };
+                    i += 1;
+                    keep
+                });
+            }
             Shape::Ring { r } => {
                 let rr = (r * zoom).max(1.5);
                 circle(cu, cv, rr + 2.0, out);
@@ -147,6 +170,7 @@ impl Mark {
     pub fn extent_dots(&self, zoom: f64) -> f64 {
         match self.shape {
             Shape::Circle { r } => (r * zoom).max(1.5),
+            Shape::Dotted { r } => (r * zoom).max(2.5),
             Shape::Ring { r } => (r * zoom).max(1.5) + 3.0,
             Shape::Plus { arm } | Shape::Cross { arm } => (arm * zoom).max(2.0).round(),
             Shape::Diamond { r } => (r * zoom).max(2.0).round(),
@@ -232,6 +256,21 @@ impl Default for OverlayColors {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_predicted_reference_is_dotted_and_a_measured_one_solid() {
+        let (mut solid, mut dotted) = (Vec::new(), Vec::new());
+        Mark::reference(Point::new(0.0, 0.0), 2.5).dots(20.0, 20.0, 2.0, &mut solid);
+        Mark::predicted_reference(Point::new(0.0, 0.0), 2.5).dots(20.0, 20.0, 2.0, &mut dotted);
+        // Half the dots of the same circle, every other one: no two
+        // neighbours are both drawn.
+        assert_eq!(dotted.len(), solid.len().div_ceil(2));
+        assert!(dotted.iter().all(|d| solid.contains(d)));
+        for w in dotted.windows(2) {
+            let (a, b) = (w[0], w[1]);
+            assert!((a.0 - b.0).abs() + (a.1 - b.1).abs() > 1, "{a:?} {b:?}");
+        }
+    }
 
     #[test]
     fn circle_dots_lie_on_the_radius() {
