@@ -959,6 +959,63 @@ fn render_marks(mode: RenderMode) -> Buffer {
     buf
 }
 
+/// Crowded candidates: labels never overlap (each run of label cells is
+/// one whole label, each label at most once), they go around their marks,
+/// and those with no room are left out, the first marks placed first.
+#[test]
+fn crowded_labels_never_overlap() {
+    let img = Array2::<f32>::zeros((24, 36));
+    let area = Rect::new(0, 0, 36, 12);
+    let lm = LevelMap::new(0.0, 1.0, Stretch::Linear, 8);
+    let lut = ColorLut::new(Colormap::Grey, 8, ColorDepth::TrueColor);
+    // Twelve candidates 2 px apart on one row, labelled 10..21.
+    let marks: Vec<Mark> = (0..12)
+        .map(|k| {
+            Mark::candidate(Point::new(6.0 + 2.0 * k as f64, 12.0), 0.5)
+                .with_label((10 + k).to_string())
+        })
+        .collect();
+    for mode in [RenderMode::HalfBlock, RenderMode::BRAILLE] {
+        let view = Viewport::fit(36, 24, area, mode);
+        let mut buf = Buffer::empty(area);
+        ImageView::new(&img, &lm, &lut, view, mode)
+            .marks(&marks)
+            .colors(Theme::default().overlay_colors())
+            .render(area, &mut buf);
+        let mut runs = Vec::new();
+        for y in 0..area.height {
+            let mut run = String::new();
+            for x in 0..=area.width {
+                let c = (x < area.width).then(|| &buf[(x, y)]);
+                match c {
+                    Some(c) if c.modifier.contains(ratatui::style::Modifier::BOLD) => {
+                        run.push_str(c.symbol())
+                    }
+                    _ => {
+                        if !run.is_empty() {
+                            runs.push(std::mem::take(&mut run));
+                        }
+                    }
+                }
+            }
+        }
+        let labels: Vec<String> = (10..22).map(|k: i32| k.to_string()).collect();
+        for r in &runs {
+            assert!(
+                labels.contains(r),
+                "{mode:?}: label cells {r:?} in {runs:?}"
+            );
+        }
+        let mut seen = runs.clone();
+        seen.sort();
+        seen.dedup();
+        assert_eq!(seen.len(), runs.len(), "{runs:?}");
+        // The first (brightest) mark always gets its label.
+        assert!(runs.contains(&"10".to_string()), "{mode:?}: {runs:?}");
+        assert!(runs.len() >= 4, "{mode:?}: {runs:?}");
+    }
+}
+
 #[test]
 fn snapshot_marks() {
     let hb = render_marks(RenderMode::HalfBlock);

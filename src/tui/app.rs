@@ -658,7 +658,7 @@ impl App {
         if before_loop {
             for (k, b) in s.candidates.iter().enumerate() {
                 if Some(k) == comp_k {
-                    marks.push(Mark::companion(b.centroid).with_label("comp"));
+                    marks.push(Mark::companion(b.centroid).with_label(format!("{k} comp")));
                 } else if Some(k) != s.selected || s.target.is_none() {
                     marks.push(Mark::candidate(b.centroid, b.radius).with_label(k.to_string()));
                 }

@@ -717,28 +717,58 @@ impl<'a> ImageView<'a> {
         }
     }
 
-    /// Labels: text to the right of each labelled mark, in its role colour.
+    /// Labels in their role colour, beside their marks: right of the mark
+    /// (and of a selection ring), else left, else on the row above or
+    /// below. No label covers another (one free cell between them on a
+    /// row); a label with no free place is left out, and marks earlier in
+    /// the list (the brightest candidates) are placed first.
     fn render_labels(&self, map: &ViewMap, buf: &mut Buffer) {
         let (dx, dy) = self.mode.dots_per_cell();
         let area = map.area;
+        // Placed labels: (row, first column, last column).
+        let mut taken: Vec<(i64, i64, i64)> = Vec::new();
         for mark in self.marks {
             let Some(label) = &mark.label else { continue };
             if !(mark.at.x.is_finite() && mark.at.y.is_finite()) {
                 continue;
             }
             let (cu, cv) = map.image_to_dot(mark.at);
-            // Right of the mark and of a selection ring around it; left of
-            // it when the label would not fit.
             let reach = mark.extent_dots(map.view.zoom) + 4.0;
-            let len = label.chars().count() as f64;
-            let mut c = ((cu + reach) / dx as f64).ceil();
-            if c + len > area.width as f64 {
-                c = ((cu - reach) / dx as f64).floor() - len + 1.0;
-            }
-            let r = (cv / dy as f64).floor();
-            if !(r >= 0.0 && r < area.height as f64 && c >= 0.0 && c < area.width as f64) {
+            let len = label.chars().count() as i64;
+            let right = ((cu + reach) / dx as f64).ceil();
+            let left = ((cu - reach) / dx as f64).floor() - len as f64 + 1.0;
+            let row = (cv / dy as f64).floor();
+            let beside = (cu / dx as f64).floor();
+            let above = ((cv - reach) / dy as f64).floor();
+            let below = ((cv + reach) / dy as f64).ceil();
+            let places = [
+                (row, right),
+                (row, left),
+                (above, beside),
+                (below, beside),
+                (above, right),
+                (below, right),
+                (above, left),
+                (below, left),
+            ];
+            let fits = |(r, c): (f64, f64)| {
+                if !(r.is_finite() && c.is_finite()) {
+                    return None;
+                }
+                let (r, c) = (r as i64, c as i64);
+                let inside = r >= 0
+                    && r < i64::from(area.height)
+                    && c >= 0
+                    && c + len <= i64::from(area.width);
+                let free = taken
+                    .iter()
+                    .all(|&(tr, a, b)| tr != r || c + len < a || c > b + 1);
+                (inside && free).then_some((r, c))
+            };
+            let Some((r, c)) = places.into_iter().find_map(fits) else {
                 continue;
-            }
+            };
+            taken.push((r, c, c + len - 1));
             let fg = if self.lut.depth() == ColorDepth::Mono {
                 Color::Reset
             } else {
@@ -746,9 +776,6 @@ impl<'a> ImageView<'a> {
             };
             for (k, ch) in label.chars().enumerate() {
                 let col = c as usize + k;
-                if col >= area.width as usize {
-                    break;
-                }
                 if let Some(cell) = buf.cell_mut((area.x + col as u16, area.y + r as u16)) {
                     cell.set_char(ch)
                         .set_fg(fg)
