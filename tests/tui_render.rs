@@ -959,6 +959,37 @@ fn render_marks(mode: RenderMode) -> Buffer {
     buf
 }
 
+/// The margins beside an image narrower than its panel are the theme's
+/// background, not half-blocks in the terminal's default foreground.
+#[test]
+fn margins_are_background_not_bright_bars() {
+    let img = Array2::from_shape_fn((24, 12), |(y, x)| (x + y) as f32);
+    let area = Rect::new(0, 0, 40, 12);
+    let lm = LevelMap::new(0.0, 40.0, Stretch::Linear, 8);
+    let lut = ColorLut::new(Colormap::Grey, 8, ColorDepth::TrueColor);
+    let view = Viewport::fit(12, 24, area, RenderMode::HalfBlock);
+    let mut buf = Buffer::empty(area);
+    ImageView::new(&img, &lm, &lut, view, RenderMode::HalfBlock)
+        .colors(Theme::default().overlay_colors())
+        .render(area, &mut buf);
+    let mut margin = 0;
+    for y in 0..area.height {
+        for x in 0..area.width {
+            let c = &buf[(x, y)];
+            assert!(
+                !(c.fg == Color::Reset && c.symbol() != " "),
+                "cell ({x}, {y}): {:?} in the terminal's default foreground",
+                c.symbol()
+            );
+            if c.symbol() == " " {
+                margin += 1;
+            }
+        }
+    }
+    // An image 12 px wide in 40 columns: at least 20 columns of margin.
+    assert!(margin >= 20 * 12, "{margin} margin cells");
+}
+
 /// Crowded candidates: labels never overlap (each run of label cells is
 /// one whole label, each label at most once), they go around their marks,
 /// and those with no room are left out, the first marks placed first.

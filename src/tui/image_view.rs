@@ -610,8 +610,18 @@ impl<'a> ImageView<'a> {
                 } else {
                     pal[lower[c] as usize]
                 };
-                if cell.symbol() != "▀" {
-                    cell.set_symbol("▀");
+                // The terminal's own colours cannot be asked for as the
+                // upper half's foreground: a background of `Reset` (off the
+                // image, the margins) would show in the default foreground,
+                // bright bars beside the image. Such halves are drawn as
+                // the terminal's background instead.
+                let (sym, fg, bg) = match (fg == Color::Reset, bg == Color::Reset) {
+                    (false, _) => ("▀", fg, bg),
+                    (true, false) => ("▄", bg, Color::Reset),
+                    (true, true) => (" ", Color::Reset, Color::Reset),
+                };
+                if cell.symbol() != sym {
+                    cell.set_symbol(sym);
                 }
                 cell.fg = fg;
                 cell.bg = bg;
