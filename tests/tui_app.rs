@@ -541,6 +541,27 @@ fn theme_key_cycles_the_themes() {
     assert!(r.app.messages.back().unwrap().1.contains("theme: default"));
 }
 
+/// Positions on the panel are 0-based and FITS (1-based), each named.
+#[test]
+fn the_panel_shows_positions_0_based_and_as_fits_counts_them() {
+    let mut r = Rig::new(RenderMode::HalfBlock);
+    r.step(3);
+    r.press(enter());
+    r.step(2);
+    r.press(enter());
+    r.step_until(400, |p| *p == Phase::Holding);
+    let f = r.app.snapshot.as_ref().unwrap().fiber.unwrap();
+    let want = format!(
+        "fiber  {:.1},{:.1} FITS {:.1},{:.1}",
+        f.x,
+        f.y,
+        f.x + 1.0,
+        f.y + 1.0
+    );
+    let text = buffer_text(&r.draw());
+    assert!(text.contains(&want), "{want} not in\n{text}");
+}
+
 /// Reference marks: solid circles where measured on the frame, dotted
 /// where only predicted.
 #[test]

@@ -145,7 +145,10 @@ fn pick_the_star_confirm_and_reach_holding() {
     });
     p.wait_for("holding", long, |s| state_is(s, "holding"));
     let screen = p.screen();
-    assert!(screen.contains("fiber    ("), "{screen}");
+    assert!(
+        screen.contains("fiber  ") && screen.contains(" FITS "),
+        "{screen}"
+    );
     assert!(screen.contains("MFD"));
     assert!(p.parser.lock().unwrap().screen().alternate_screen());
     // Help on and off, then quit.
@@ -275,11 +278,13 @@ fn too_small_terminal_shows_the_message() {
 mod stage_process;
 use stage_process::spawn_stage_server as stage_server;
 
-/// The panel's "fiber    (x, y)" as "x,y".
+/// The panel's "fiber  x,y FITS x+1,y+1" as "x,y" (0-based).
 fn fiber_on_screen(screen: &str) -> Option<String> {
-    let l = screen.lines().find(|l| l.contains("fiber    ("))?;
-    let inside = l.split('(').nth(1)?.split(')').next()?;
-    Some(inside.replace(' ', ""))
+    let l = screen
+        .lines()
+        .find(|l| l.contains("fiber  ") && l.contains(" FITS "))?;
+    let after = l.split("fiber  ").nth(1)?;
+    Some(after.split_whitespace().next()?.to_string())
 }
 
 /// `run --stage tcp://…`: the interface over a stage server in its own

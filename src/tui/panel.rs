@@ -26,9 +26,16 @@ pub fn phase_color(app: &App, phase: &Phase) -> Color {
     }
 }
 
-fn fmt_point(p: Option<crate::core::frame::Point>) -> String {
+/// A position 0-based and as FITS counts it (from 1): `x,y FITS x+1,y+1`.
+fn fmt_both(p: Option<crate::core::frame::Point>) -> String {
     match p {
-        Some(p) if p.x.is_finite() && p.y.is_finite() => format!("({:.1}, {:.1})", p.x, p.y),
+        Some(p) if p.x.is_finite() && p.y.is_finite() => format!(
+            "{:.1},{:.1} FITS {:.1},{:.1}",
+            p.x,
+            p.y,
+            p.x + 1.0,
+            p.y + 1.0
+        ),
         _ => "—".into(),
     }
 }
@@ -132,16 +139,17 @@ pub fn render(app: &App, area: Rect, buf: &mut Buffer) {
             Span::styled("   stage link ", label),
             link,
         ]));
-        lines.push(kv(
-            "target",
-            fmt_point(sn.target.as_ref().map(|t| t.filtered)),
-            Style::default().fg(s.target),
-        ));
-        lines.push(kv(
-            "fiber",
-            fmt_point(sn.fiber),
-            Style::default().fg(s.fiber),
-        ));
+        // Positions are 0-based pixels on screen; the FITS keys (FIBERX/Y)
+        // and ds9 count from 1: both are shown, each named.
+        for (name, p, fg) in [
+            ("target", sn.target.as_ref().map(|t| t.filtered), s.target),
+            ("fiber", sn.fiber, s.fiber),
+        ] {
+            lines.push(Line::from(vec![
+                Span::styled(format!("{name:<7}"), label),
+                Span::styled(fmt_both(p), Style::default().fg(fg)),
+            ]));
+        }
         let sep = sn.separation.unwrap_or(f64::NAN);
         lines.push(kv(
             "sep",
