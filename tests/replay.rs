@@ -312,6 +312,19 @@ fn replay_keys_step_jump_and_show_the_header_keys() {
     );
     assert!(text.contains(&want), "{want} not in {text}");
     assert!(text.contains("send stage velocity ("), "{text}");
+    // Wrapped under its label, not cut: the end of the command is there.
+    let send = app.replay.as_ref().unwrap().would_send.join("; ");
+    let tail = send.split(' ').next_back().unwrap();
+    assert!(
+        send.ends_with("px/s") && text.contains(tail),
+        "{send:?} in {text}"
+    );
+    let panel: Vec<&str> = text
+        .lines()
+        .skip_while(|l| !l.contains("would    send"))
+        .take(3)
+        .collect();
+    assert!(panel.len() >= 2 && panel[1].contains("px/s"), "{panel:?}");
     // The footer offers the replay keys.
     assert!(text.contains("frame") && text.contains("goto"), "{text}");
     assert!(keys::help_lines_for(true).len() > keys::help_lines().len());

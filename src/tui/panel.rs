@@ -86,7 +86,7 @@ pub fn render(app: &App, area: Rect, buf: &mut Buffer) {
     }
     let snap = app.snapshot.as_ref();
     if let Some(r) = &app.replay {
-        replay_lines(app, r, &kv, text, &mut lines);
+        replay_lines(app, r, &kv, text, inner.width as usize, &mut lines);
     } else {
         let (frame, t) = snap.map_or((0, 0.0), |s| (s.frame, s.t));
         lines.push(kv(
@@ -208,6 +208,7 @@ fn replay_lines<'a>(
     r: &crate::tui::replay::ReplayInfo,
     kv: &dyn Fn(&str, String, Style) -> Line<'a>,
     text: Style,
+    width: usize,
     lines: &mut Vec<Line<'a>>,
 ) {
     let play = if r.playing { "▶" } else { "❚❚" };
@@ -239,7 +240,50 @@ fn replay_lines<'a>(
     } else {
         r.would_send.join("; ")
     };
-    lines.push(kv("would", format!("send {send}"), text));
+    // Wrapped under its label, not cut: every command is worth reading.
+    let room = width.saturating_sub(9).max(8);
+    let mut first = true;
+    for chunk in wrap_words(&format!("send {send}"), room) {
+        lines.push(kv(if first { "would" } else { "" }, chunk, text));
+        first = false;
+    }
+}
+
+/// `text` in lines of at most `width` characters, broken at spaces where
+/// it can be (a word longer than a line is split).
+fn wrap_words(text: &str, width: usize) -> Vec<String> {
+    let width = width.max(1);
+    let mut out = Vec::new();
+    let mut line = String::new();
+    for word in text.split(' ') {
+        let mut word = word.to_string();
+        loop {
+            let have = line.chars().count();
+            let need = word.chars().count() + usize::from(have > 0);
+            if have + need <= width {
+                if have > 0 {
+                    line.push(' ');
+                }
+                line.push_str(&word);
+                break;
+            }
+            if have > 0 {
+                out.push(std::mem::take(&mut line));
+                continue;
+            }
+            // A word longer than a line.
+            let head: String = word.chars().take(width).collect();
+            word = word.chars().skip(width).collect();
+            out.push(head);
+            if word.is_empty() {
+                break;
+            }
+        }
+    }
+    if !line.is_empty() {
+        out.push(line);
+    }
+    out
 }
 
 /// The candidate list, brightest first, scrolled to keep the highlight in
@@ -285,5 +329,19 @@ fn candidate_list(
             ),
             style,
         )));
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::wrap_words;
+
+    #[test]
+    fn long_lines_wrap_at_spaces_and_nothing_is_lost() {
+        let t = "send velocity (12.34, -5.67) px/s; references on; stop the stage now";
+        let lines = wrap_words(t, 27);
+        assert!(lines.iter().all(|l| l.chars().count() <= 27), "{lines:?}");
+        assert_eq!(lines.join(" "), t);
+        assert_eq!(wrap_words("abcdefghij", 4), ["abcd", "efgh", "ij"]);
     }
 }
