@@ -541,6 +541,50 @@ fn theme_key_cycles_the_themes() {
     assert!(r.app.messages.back().unwrap().1.contains("theme: default"));
 }
 
+/// The night theme: every drawn cell of the holding screen, image and
+/// overlays included, is a dim red on black (no green or blue to speak
+/// of, red at most 200 of 255).
+#[test]
+fn the_night_theme_is_dim_red_everywhere() {
+    let mut r = Rig::new(RenderMode::HalfBlock);
+    r.app.themes = vec![Theme::builtin("night").unwrap().unwrap()];
+    r.press(key('y'));
+    assert_eq!(r.app.theme.name, "night");
+    assert_eq!(r.app.colormap.name(), "red");
+    r.step(3);
+    r.press(enter());
+    r.step(2);
+    r.press(enter());
+    r.step_until(400, |p| *p == Phase::Holding);
+    let buf = r.draw();
+    let dim_red = |c: ratatui::style::Color| match c {
+        ratatui::style::Color::Rgb(red, g, b) => {
+            red <= 200 && u16::from(g) * 4 <= u16::from(red).max(1) * 2 && b <= red / 4 + 1
+        }
+        ratatui::style::Color::Reset | ratatui::style::Color::Black => true,
+        _ => false,
+    };
+    let mut drawn = 0;
+    for y in 0..H {
+        for x in 0..W {
+            let c = &buf[(x, y)];
+            if c.symbol() == " " {
+                assert!(dim_red(c.bg), "({x}, {y}) background {:?}", c.bg);
+                continue;
+            }
+            drawn += 1;
+            assert!(
+                dim_red(c.fg) && dim_red(c.bg),
+                "({x}, {y}) {:?}: {:?} on {:?}",
+                c.symbol(),
+                c.fg,
+                c.bg
+            );
+        }
+    }
+    assert!(drawn > 1000, "{drawn}");
+}
+
 /// Positions on the panel are 0-based and FITS (1-based), each named.
 #[test]
 fn the_panel_shows_positions_0_based_and_as_fits_counts_them() {

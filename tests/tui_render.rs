@@ -397,7 +397,13 @@ fn every_theme_file_parses() {
     names.sort();
     assert_eq!(
         names,
-        ["colorblind", "default", "high-contrast", "monochrome"]
+        [
+            "colorblind",
+            "default",
+            "high-contrast",
+            "monochrome",
+            "night"
+        ]
     );
     let d = Theme::default();
     assert_eq!(d.slots.candidate, Color::Rgb(0xff, 0x40, 0x40));

@@ -21,7 +21,13 @@ pub enum Colormap {
     Grey,
     Viridis,
     Inferno,
+    /// Black to a dim red (the night theme's: dark adaptation survives
+    /// red light of low brightness).
+    Red,
 }
+
+/// The brightest red of [`Colormap::Red`].
+const RED_MAX: f32 = 176.0;
 
 const VIRIDIS: [[u8; 3]; 17] = [
     [68, 1, 84],
@@ -64,7 +70,12 @@ const INFERNO: [[u8; 3]; 17] = [
 ];
 
 impl Colormap {
-    pub const ALL: [Colormap; 3] = [Colormap::Grey, Colormap::Viridis, Colormap::Inferno];
+    pub const ALL: [Colormap; 4] = [
+        Colormap::Grey,
+        Colormap::Viridis,
+        Colormap::Inferno,
+        Colormap::Red,
+    ];
 
     /// The colour of normalized value `v` (clamped to 0..1; NaN → black).
     pub fn rgb(self, v: f32) -> (u8, u8, u8) {
@@ -76,6 +87,7 @@ impl Colormap {
             }
             Colormap::Viridis => interpolate(&VIRIDIS, v),
             Colormap::Inferno => interpolate(&INFERNO, v),
+            Colormap::Red => ((v * RED_MAX).round() as u8, 0, 0),
         }
     }
 
@@ -85,15 +97,17 @@ impl Colormap {
             Colormap::Grey => "grey",
             Colormap::Viridis => "viridis",
             Colormap::Inferno => "inferno",
+            Colormap::Red => "red",
         }
     }
 
-    /// Parse a name (`grey`/`gray`, `viridis`, `inferno`).
+    /// Parse a name (`grey`/`gray`, `viridis`, `inferno`, `red`).
     pub fn from_name(name: &str) -> Option<Colormap> {
         match name.to_ascii_lowercase().as_str() {
             "grey" | "gray" => Some(Colormap::Grey),
             "viridis" => Some(Colormap::Viridis),
             "inferno" => Some(Colormap::Inferno),
+            "red" => Some(Colormap::Red),
             _ => None,
         }
     }
@@ -103,7 +117,8 @@ impl Colormap {
         match self {
             Colormap::Grey => Colormap::Viridis,
             Colormap::Viridis => Colormap::Inferno,
-            Colormap::Inferno => Colormap::Grey,
+            Colormap::Inferno => Colormap::Red,
+            Colormap::Red => Colormap::Grey,
         }
     }
 }

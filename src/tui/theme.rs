@@ -3,7 +3,7 @@
 //!
 //! ```toml
 //! description = "..."
-//! colormap = "grey"          # grey | viridis | inferno
+//! colormap = "grey"          # grey | viridis | inferno | red
 //! monochrome = false         # true: no colour at all (NO_COLOR)
 //! [palette]
 //! red = "#ff4040"            # "#rrggbb" or an xterm-256 index
@@ -27,7 +27,7 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 /// The built-in themes: (name, TOML text).
-pub const BUILTIN: [(&str, &str); 4] = [
+pub const BUILTIN: [(&str, &str); 5] = [
     ("default", include_str!("../../themes/default.toml")),
     (
         "high-contrast",
@@ -35,6 +35,7 @@ pub const BUILTIN: [(&str, &str); 4] = [
     ),
     ("colorblind", include_str!("../../themes/colorblind.toml")),
     ("monochrome", include_str!("../../themes/monochrome.toml")),
+    ("night", include_str!("../../themes/night.toml")),
 ];
 
 /// Everything that can go wrong loading a theme.
@@ -54,7 +55,9 @@ pub enum ThemeError {
         key: String,
         message: String,
     },
-    #[error("theme file {file}: unknown colormap `{value}` (expected grey, viridis or inferno)")]
+    #[error(
+        "theme file {file}: unknown colormap `{value}` (expected grey, viridis, inferno or red)"
+    )]
     BadColormap { file: String, value: String },
     #[error("theme file {file}: {source}")]
     Io {
