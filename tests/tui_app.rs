@@ -541,6 +541,50 @@ fn theme_key_cycles_the_themes() {
     assert!(r.app.messages.back().unwrap().1.contains("theme: default"));
 }
 
+/// At 80×24 the help does not fit: its title says which lines show and
+/// the arrows scroll it to the last key; nothing else moves meanwhile.
+#[test]
+fn the_help_scrolls_when_it_does_not_fit() {
+    let mut r = Rig::new(RenderMode::HalfBlock);
+    r.step(3);
+    let draw = |r: &mut Rig| {
+        let mut term = Terminal::new(TestBackend::new(80, 24)).unwrap();
+        term.draw(|f| layout::draw(&mut r.app, f)).unwrap();
+        buffer_text(term.backend().buffer())
+    };
+    r.press(key('?'));
+    let n = keys::help_lines_for(false).len();
+    let text = draw(&mut r);
+    assert!(
+        text.contains(&format!("keys 1–22 of {n} (↑/↓ scroll")),
+        "{text}"
+    );
+    let last = keys::help_lines_for(false).last().unwrap().clone();
+    let last_words: String = last
+        .split_whitespace()
+        .skip(1)
+        .take(3)
+        .collect::<Vec<_>>()
+        .join(" ");
+    assert!(
+        !text.contains(&last_words),
+        "{last_words:?} already in\n{text}"
+    );
+    let highlight = r.app.highlight;
+    for _ in 0..n {
+        r.press(KeyEvent::new(KeyCode::Down, KeyModifiers::NONE));
+    }
+    assert_eq!(
+        r.app.highlight, highlight,
+        "the arrows moved the candidate list"
+    );
+    let text = draw(&mut r);
+    assert!(text.contains(&last_words), "{last_words:?} not in\n{text}");
+    assert!(text.contains(&format!("of {n} (↑/↓ scroll")));
+    r.press(esc());
+    assert_eq!(r.app.help_scroll, 0);
+}
+
 /// The night theme: every drawn cell of the holding screen, image and
 /// overlays included, is a dim red on black (no green or blue to speak
 /// of, red at most 200 of 255).

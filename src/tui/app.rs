@@ -101,6 +101,8 @@ pub struct App {
     pub confirm_quit: bool,
     /// Enter selected a candidate: the next Enter confirms it.
     pub select_sent: bool,
+    /// Lines of the help overlay scrolled past (it may not fit).
+    pub help_scroll: usize,
     /// Ring the terminal bell on the events that need the observer.
     pub bell: bool,
     /// Such an event happened since the bell last rang.
@@ -136,6 +138,7 @@ impl App {
             colormap,
             bell: true,
             bell_due: false,
+            help_scroll: 0,
             select_sent: false,
             confirm_quit: false,
             show_help: false,
@@ -288,6 +291,19 @@ impl App {
             return match binding.map(|b| b.action) {
                 Some(Action::Help | Action::Escape) => {
                     self.show_help = false;
+                    self.help_scroll = 0;
+                    self.dirty = true;
+                    Vec::new()
+                }
+                // The arrows scroll a help that does not fit.
+                Some(Action::NextCandidate | Action::PanDown) => {
+                    let n = keys::help_lines_for(self.replay.is_some()).len();
+                    self.help_scroll = (self.help_scroll + 1).min(n.saturating_sub(1));
+                    self.dirty = true;
+                    Vec::new()
+                }
+                Some(Action::PrevCandidate | Action::PanUp) => {
+                    self.help_scroll = self.help_scroll.saturating_sub(1);
                     self.dirty = true;
                     Vec::new()
                 }

@@ -253,15 +253,27 @@ fn help(app: &App, area: Rect, buf: &mut Buffer) {
         h,
     );
     Clear.render(r, buf);
+    // Scrolled when it does not fit: the title says where and how.
+    let rows = h.saturating_sub(2) as usize;
+    let max_scroll = lines.len().saturating_sub(rows);
+    let scroll = app.help_scroll.min(max_scroll);
+    let title = if max_scroll > 0 {
+        format!(
+            " keys {}–{} of {} (↑/↓ scroll, ? to close) ",
+            scroll + 1,
+            scroll + rows,
+            lines.len()
+        )
+    } else {
+        " keys (? to close) ".to_string()
+    };
     let block = Block::default()
         .borders(Borders::ALL)
         .border_style(Style::default().fg(s.selection))
-        .title(Span::styled(
-            " keys (? to close) ",
-            Style::default().fg(s.selection),
-        ));
+        .title(Span::styled(title, Style::default().fg(s.selection)));
     let text: Vec<Line> = lines
         .into_iter()
+        .skip(scroll)
         .map(|l| {
             let (k, rest) = l.split_at(
                 l.char_indices()
