@@ -43,6 +43,26 @@ enum Command {
 fn main() -> std::process::ExitCode {
     fixed_mmap_threshold();
     let cli = Cli::parse();
+    // Commands that only print (no stage, no terminal to restore) end
+    // quietly when their output is closed (`detect … | head -1`), as `ls`
+    // does, rather than panicking in println!.
+    if matches!(
+        cli.command,
+        Some(
+            Command::Detect(_)
+                | Command::Bench(_)
+                | Command::Ao(_)
+                | Command::Contamination(_)
+                | Command::Report(_)
+                | Command::Simulate(_)
+        )
+    ) {
+        // SAFETY: restoring the default disposition of one signal before any
+        // thread is started.
+        unsafe {
+            libc::signal(libc::SIGPIPE, libc::SIG_DFL);
+        }
+    }
     let result = match cli.command {
         None => commands::run::run(&commands::run::Args::default()),
         Some(Command::Run(a)) => commands::run::run(&a),

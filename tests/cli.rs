@@ -311,3 +311,37 @@ fn bad_input_gets_a_message_naming_what_is_wrong() {
     assert!(!o.status.success());
     assert!(stderr(&o).contains("START:STOP:STEP"), "{}", stderr(&o));
 }
+
+/// `detect FILE | head -1`: the reader goes away after one line while
+/// detect is still writing (4,000 blobs at threshold 1, more than a pipe
+/// holds). The process ends quietly, killed by SIGPIPE as `ls` would be,
+/// with no panic and no backtrace. Five times: it used to panic in 9 of 20.
+#[test]
+fn a_closed_stdout_ends_detect_quietly() {
+    use std::io::{BufRead, BufReader};
+    use std::os::unix::process::ExitStatusExt;
+    let frame = Path::new(env!("CARGO_MANIFEST_DIR")).join("sample-frames/single/frame_00000.fits");
+    for _ in 0..5 {
+        let mut child = Command::new(env!("CARGO_BIN_EXE_smfcouple"))
+            .args(["detect", frame.to_str().unwrap(), "--threshold", "1"])
+            .stdout(std::process::Stdio::piped())
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .unwrap();
+        let mut first = String::new();
+        {
+            let mut out = BufReader::new(child.stdout.take().unwrap());
+            out.read_line(&mut first).unwrap();
+        }
+        let o = child.wait_with_output().unwrap();
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(!first.is_empty());
+        assert!(!err.contains("panicked"), "{err}");
+        assert_ne!(o.status.code(), Some(101), "{err}");
+        assert!(
+            o.status.success() || o.status.signal() == Some(libc::SIGPIPE),
+            "{:?}: {err}",
+            o.status
+        );
+    }
+}
