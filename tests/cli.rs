@@ -345,3 +345,26 @@ fn a_closed_stdout_ends_detect_quietly() {
         );
     }
 }
+
+/// Exit codes of headless: 0 holding at the end, 2 the acquisition did not
+/// lock (the summary is printed all the same), 3 safe or failed (tested in
+/// headless_safety.rs).
+#[test]
+fn headless_exit_codes_say_whether_it_locked() {
+    let o = smf(&["headless", "--frames", "200", "--json"]);
+    assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
+    assert_eq!(json(&o)["final_state"], "holding");
+    let o = smf(&["headless", "--frames", "20", "--json"]);
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    assert!(
+        stderr(&o)
+            .contains("the acquisition did not lock: the run ended references on after 20 frames")
+            || stderr(&o).contains(
+                "the acquisition did not lock: the run ended target selected after 20 frames"
+            ),
+        "{}",
+        stderr(&o)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(v["frames"], 20);
+}

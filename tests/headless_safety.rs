@@ -273,7 +273,13 @@ fn a_frame_with_a_few_nan_pixels_is_repaired_not_lost() {
     }
     write_frame(&path, &f, &WriteOptions::default()).unwrap();
     let o = smf(&["headless", "--fits", out, "--json"]);
-    assert!(o.status.success(), "{}", stderr(&o));
+    // Twelve frames are too few to lock: exit 2, with the summary printed.
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    assert!(
+        stderr(&o).contains("the acquisition did not lock: the run ended"),
+        "{}",
+        stderr(&o)
+    );
     let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
     assert_eq!(v["frames_processed"], 12, "{v}");
     assert_eq!(v["frames_produced"], 12, "{v}");

@@ -44,7 +44,7 @@ fn until(port: u16, spec: &str, want: &str) {
     }
 }
 
-/// The mount tracking at (RA 6 h, Dec 10°), guiding at 1× sidereal and
+/// The mount tracking an hour west of the meridian at Dec 10°, guiding at 1× sidereal and
 /// reporting every 20 ms; the camera following it at 2″/px.
 fn set_up(server: &IndiServer) {
     let p = server.port;
@@ -54,8 +54,26 @@ fn set_up(server: &IndiServer) {
     until(p, &format!("{MOUNT}.POLLING_PERIOD.PERIOD_MS"), "PERIOD_MS");
     setprop(p, &format!("{MOUNT}.POLLING_PERIOD.PERIOD_MS=20"));
     setprop(p, &format!("{MOUNT}.TELESCOPE_TRACK_STATE.TRACK_ON=On"));
+    // An hour west of the meridian, whatever the time of day: the mount
+    // starts at the pole with RA = local sidereal time, and the pier side
+    // (which turns the sign of a Dec pulse) follows the hour angle.
+    let out = indi_tool(
+        "indi_getprop",
+        p,
+        &[&format!("{MOUNT}.EQUATORIAL_EOD_COORD.RA")],
+    );
+    let lst: f64 = out
+        .trim()
+        .rsplit('=')
+        .next()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or_else(|| panic!("no RA in {out:?}"));
+    let ra = (lst - 1.0).rem_euclid(24.0);
     setprop(p, &format!("{MOUNT}.ON_COORD_SET.SYNC=On"));
-    setprop(p, &format!("{MOUNT}.EQUATORIAL_EOD_COORD.RA;DEC=6;{DEC}"));
+    setprop(
+        p,
+        &format!("{MOUNT}.EQUATORIAL_EOD_COORD.RA;DEC={ra};{DEC}"),
+    );
     until(
         p,
         &format!("{MOUNT}.EQUATORIAL_EOD_COORD.DEC"),
@@ -116,40 +134,44 @@ fn guide_pulses_to_the_telescope_simulator_calibrate_then_hold_the_star_on_the_f
     assert_eq!(cal.device, MOUNT);
     assert_eq!(cal.measured.len(), 2);
     // The mount moved by the pulses: 2 s at 1× sidereal is 30.08″ of Dec
-    // north, and 30.08″ of RA coordinate (2.005 s of time) west. The
-    // simulator reports its coordinates when they change by more than
-    // 0.1″ of Dec or 0.1 s of RA (1.5″), which bounds what is read.
+    // and 30.08″ of RA coordinate (2.005 s of time). Which way a "north"
+    // pulse turns the Dec axis depends on the pier side, as on a real
+    // German mount; the calibration measures it. The simulator reports
+    // its coordinates when they change by more than 0.1″ of Dec or 0.1 s
+    // of RA (1.5″), which bounds what is read.
     let expect = PULSE * SIDEREAL;
-    let north = &cal.measured[0];
-    let (b, a) = (north.mount_before.unwrap(), north.mount_after.unwrap());
-    let d_dec = (a[1] - b[1]) * 3600.0;
-    let d_ra = (a[0] - b[0]) * 15.0 * 3600.0;
-    println!("north pulse: Dec {d_dec:+.2}″, RA {d_ra:+.2}″");
-    assert!((d_dec - expect).abs() < 0.3, "{d_dec}");
-    assert!(d_ra.abs() < 1.6, "{d_ra}");
-    let west = &cal.measured[1];
-    let (b, a) = (west.mount_before.unwrap(), west.mount_after.unwrap());
-    let d_dec = (a[1] - b[1]) * 3600.0;
-    let d_ra = (a[0] - b[0]) * 15.0 * 3600.0;
-    println!("west pulse: Dec {d_dec:+.2}″, RA {d_ra:+.2}″");
-    assert!((d_ra + expect).abs() < 1.6, "{d_ra}");
-    assert!(d_dec.abs() < 0.3, "{d_dec}");
-    // The star moved by those arcseconds over the plate scale: north moves
-    // it −y, west −x (east is −x on the camera, and the star moves against
-    // the pointing), 15.04 px and 15.04·cos 10° = 14.81 px.
-    let n = cal.north_px_per_s;
-    let w = cal.west_px_per_s;
-    println!("calibration: north {n:?} px/s, west {w:?} px/s");
-    let speed = SIDEREAL / PLATE_SCALE;
+    // (ΔRA″ of coordinate, ΔDec″) of a step.
+    let moved = |k: usize| {
+        let s = &cal.measured[k];
+        let (b, a) = (s.mount_before.unwrap(), s.mount_after.unwrap());
+        ((a[0] - b[0]) * 15.0 * 3600.0, (a[1] - b[1]) * 3600.0)
+    };
+    let (n_ra, n_dec) = moved(0);
+    let (w_ra, w_dec) = moved(1);
+    println!(
+        "north pulse: RA {n_ra:+.2}″, Dec {n_dec:+.2}″; west pulse: RA {w_ra:+.2}″, Dec {w_dec:+.2}″"
+    );
+    assert!((n_dec.abs() - expect).abs() < 0.3, "{n_dec}");
+    assert!(n_ra.abs() < 1.6, "{n_ra}");
+    assert!((w_ra.abs() - expect).abs() < 1.6, "{w_ra}");
+    assert!(w_dec.abs() < 0.3, "{w_dec}");
+    // The star moved against the pointing, by those arcseconds over the
+    // plate scale (east is −x and north +y on the camera, so the star
+    // moves by (+ΔRA·cos δ, −ΔDec)/scale), within 10%.
     let cos = DEC.to_radians().cos();
-    assert!(
-        (n[1] + speed).abs() < 0.1 * speed && n[0].abs() < 0.1 * speed,
-        "{n:?}"
+    let speed = SIDEREAL / PLATE_SCALE;
+    let star = |ra: f64, dec: f64| [ra * cos / PLATE_SCALE / PULSE, -dec / PLATE_SCALE / PULSE];
+    let (n, w) = (cal.north_px_per_s, cal.west_px_per_s);
+    let (n_want, w_want) = (star(n_ra, n_dec), star(w_ra, w_dec));
+    println!(
+        "calibration: north {n:?} px/s (from the mount {n_want:?}), west {w:?} px/s (from the mount {w_want:?})"
     );
-    assert!(
-        (w[0] + speed * cos).abs() < 0.1 * speed && w[1].abs() < 0.1 * speed,
-        "{w:?}"
-    );
+    for (got, want) in [(n, n_want), (w, w_want)] {
+        assert!(
+            (got[0] - want[0]).hypot(got[1] - want[1]) < 0.1 * speed,
+            "{got:?} against {want:?}"
+        );
+    }
 
     // The loop: the star is moved onto the fiber by pulses and held.
     assert_eq!(v["final_state"], "holding", "{v}");

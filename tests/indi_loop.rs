@@ -5,7 +5,7 @@
 #[path = "common/indiserver.rs"]
 mod indiserver;
 
-use indiserver::{DRIVER, IndiServer, have_indiserver, json};
+use indiserver::{DRIVER, IndiServer, have_indiserver, json, json_with};
 use std::process::{Command, Output};
 use std::time::{Duration, Instant};
 
@@ -103,7 +103,9 @@ fn frames_from_the_indi_ccd_simulator() {
         if let Some(w) = window {
             args.extend(["--camera-window", w]);
         }
-        let v = json(&smf(&args));
+        // Nothing to lock on: exit 2, the summary printed all the same.
+        let v = json_with(&smf(&args), 2);
+        assert_eq!(v["final_state"], "detecting", "{v}");
         assert_eq!(v["frames_processed"], 5, "{v}");
         assert_eq!(v["problems"].as_array().unwrap().len(), 0, "{v}");
         let rows = telemetry(&tele);

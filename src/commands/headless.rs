@@ -544,6 +544,21 @@ pub fn run(a: &Args) -> anyhow::Result<()> {
         }
         .into());
     }
+    if s.summary.final_state != "holding" {
+        return Err(crate::commands::Exit {
+            code: crate::commands::EXIT_NOT_LOCKED,
+            reason: format!(
+                "the acquisition did not lock: the run ended {} after {} frames{}",
+                s.summary.final_state.replace('_', " "),
+                s.summary.frames,
+                match s.summary.locked_at_frame {
+                    Some(k) => format!(" (it held from frame {k}, then lost the lock)"),
+                    None => String::new(),
+                }
+            ),
+        }
+        .into());
+    }
     Ok(())
 }
 

@@ -22,6 +22,10 @@ pub struct Exit {
     pub reason: String,
 }
 
+/// Exit status of a headless run that ended without the fiber held on the
+/// star (never locked, or aligning again at the end), not stopped.
+pub const EXIT_NOT_LOCKED: u8 = 2;
+
 /// Exit status of a run that ended in the safe or failed state, or was
 /// stopped from outside (a signal, the operator lost).
 pub const EXIT_SAFE_OR_FAILED: u8 = 3;

@@ -181,9 +181,14 @@ pub fn indi_tool(tool: &str, port: u16, args: &[&str]) -> String {
 /// A run's `--json` summary, after checking that it succeeded (else its
 /// stderr is shown).
 pub fn json(o: &std::process::Output) -> serde_json::Value {
+    json_with(o, 0)
+}
+
+/// The same for a run expected to exit with `code` (2: it did not lock).
+pub fn json_with(o: &std::process::Output, code: i32) -> serde_json::Value {
     assert!(
-        o.status.success(),
-        "status {:?}\nstderr:\n{}",
+        o.status.code() == Some(code),
+        "status {:?}, expected {code}\nstderr:\n{}",
         o.status,
         String::from_utf8_lossy(&o.stderr)
     );
