@@ -368,3 +368,58 @@ fn headless_exit_codes_say_whether_it_locked() {
     let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
     assert_eq!(v["frames"], 20);
 }
+
+/// Every option of every subcommand has a help line (a bare default is
+/// not one).
+#[test]
+fn every_option_has_a_help_line() {
+    let subs = [
+        "run",
+        "simulate",
+        "ao",
+        "detect",
+        "headless",
+        "replay",
+        "contamination",
+        "report",
+        "bench",
+        "stage-server",
+    ];
+    let mut missing = Vec::new();
+    for sub in subs {
+        let o = smf(&[sub, "--help"]);
+        assert!(o.status.success(), "{sub}: {}", stderr(&o));
+        let text = stdout(&o);
+        let lines: Vec<&str> = text.lines().collect();
+        for (i, l) in lines.iter().enumerate() {
+            let t = l.trim_start();
+            // An option line: `--long` or `-s, --long` (not a possible
+            // value's `- name: …`).
+            let option = t.starts_with("--") || (t.starts_with('-') && t.get(2..4) == Some(", "));
+            if !(l.starts_with("  ") && option) {
+                continue;
+            }
+            // The flag and its value name, then the help inline or on the
+            // next line.
+            let flag = t
+                .split_whitespace()
+                .find(|w| w.starts_with("--"))
+                .unwrap_or(t);
+            let inline = t
+                .split("  ")
+                .skip(1)
+                .map(str::trim)
+                .find(|s| !s.is_empty())
+                .unwrap_or("");
+            let next = lines.get(i + 1).map_or("", |n| n.trim());
+            let help = if inline.is_empty() { next } else { inline };
+            if help.is_empty()
+                || help.starts_with('[')
+                || (inline.is_empty() && help.starts_with('-'))
+            {
+                missing.push(format!("{sub} {flag}"));
+            }
+        }
+    }
+    assert!(missing.is_empty(), "options without help: {missing:?}");
+}

@@ -17,6 +17,7 @@ pub struct Args {
     /// Number of independent phase screens.
     #[arg(long, default_value_t = 20)]
     pub realizations: usize,
+    /// Seed of the turbulence realizations.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
     /// Also search the D/r0′ whose mean on-axis intensity is 0.5.

@@ -22,6 +22,7 @@ pub struct Args {
     /// D/r0′ of the AO-corrected residual (default: the scene default).
     #[arg(long)]
     pub d_over_r0_ao: Option<f64>,
+    /// Seed of the turbulence realizations.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
     /// Write the table as CSV.

@@ -16,15 +16,21 @@ pub struct Args {
     /// Which frame of a cube or multi-extension file (0-based).
     #[arg(long, default_value_t = 0)]
     pub frame: usize,
+    /// Smallest Gaussian σ of the scale space, pixels (blob_log's min_sigma;
+    /// a blob's radius is √2·σ).
     #[arg(long, default_value_t = 1.0)]
     pub min_sigma: f64,
+    /// Largest σ of the scale space, pixels (blob_log's max_sigma).
     #[arg(long, default_value_t = 6.0)]
     pub max_sigma: f64,
+    /// Number of σ from min to max (blob_log's num_sigma).
     #[arg(long, default_value_t = 10)]
     pub num_sigma: usize,
     /// Absolute threshold on the scale-normalized LoG response, ADU.
     #[arg(long, default_value_t = 30.0)]
     pub threshold: f64,
+    /// Blobs overlapping by more than this fraction of the smaller one's
+    /// area are pruned to the larger (blob_log's overlap).
     #[arg(long, default_value_t = 0.5)]
     pub overlap: f64,
     /// Logarithmically spaced σ.

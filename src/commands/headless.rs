@@ -34,8 +34,11 @@ pub struct Args {
     /// A preset (single, binary, crossing) or a scene TOML file.
     #[arg(long, default_value = "single")]
     pub scene: String,
+    /// Simulator seed: the same seed gives the same frames, bit for bit.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
+    /// Frames to run (the simulator's; a camera's or a watched directory's
+    /// until this many have come).
     #[arg(long, default_value_t = 200)]
     pub frames: usize,
     /// Target choice: brightest, index:K (candidate list, brightest first)

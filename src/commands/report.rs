@@ -23,6 +23,7 @@ pub struct Args {
     /// Output directory (created if missing).
     #[arg(long)]
     pub out: PathBuf,
+    /// Seed of the simulated runs and turbulence realizations.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
 }

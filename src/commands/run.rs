@@ -18,6 +18,7 @@ pub struct Args {
     /// A preset (single, binary, crossing) or a scene TOML file.
     #[arg(long, default_value = "single")]
     pub scene: String,
+    /// Simulator seed: the same seed gives the same frames, bit for bit.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
     /// A theme name (default, high-contrast, colorblind, monochrome, or a
