@@ -43,6 +43,18 @@ impl Rig {
         }
     }
 
+    /// The walkthrough up to holding: two Enters on the brightest star.
+    fn holding() -> Rig {
+        let mut r = Rig::new(RenderMode::HalfBlock);
+        r.step(3);
+        r.press(enter());
+        r.step(2);
+        r.press(enter());
+        r.step_until(400, |p| *p == Phase::Holding);
+        assert_eq!(r.app.phase(), Phase::Holding);
+        r
+    }
+
     fn step(&mut self, n: usize) {
         for _ in 0..n {
             let k = self.cl.sim.frame_index() + 1;
@@ -632,12 +644,7 @@ fn the_night_theme_is_dim_red_everywhere() {
 /// Positions on the panel are 0-based and FITS (1-based), each named.
 #[test]
 fn the_panel_shows_positions_0_based_and_as_fits_counts_them() {
-    let mut r = Rig::new(RenderMode::HalfBlock);
-    r.step(3);
-    r.press(enter());
-    r.step(2);
-    r.press(enter());
-    r.step_until(400, |p| *p == Phase::Holding);
+    let mut r = Rig::holding();
     let f = r.app.snapshot.as_ref().unwrap().fiber.unwrap();
     let want = format!(
         "fiber  {:.1},{:.1} FITS {:.1},{:.1}",
@@ -655,12 +662,7 @@ fn the_panel_shows_positions_0_based_and_as_fits_counts_them() {
 #[test]
 fn predicted_references_look_different_from_measured_ones() {
     use smfcouple::tui::overlay::{Role, Shape};
-    let mut r = Rig::new(RenderMode::HalfBlock);
-    r.step(3);
-    r.press(enter());
-    r.step(2);
-    r.press(enter());
-    r.step_until(400, |p| *p == Phase::Holding);
+    let mut r = Rig::holding();
     let refs = |r: &Rig| -> Vec<Shape> {
         r.app
             .marks()
@@ -684,12 +686,7 @@ fn predicted_references_look_different_from_measured_ones() {
 /// lost, never with the bell off.
 #[test]
 fn the_bell_rings_once_for_what_needs_the_observer() {
-    let mut r = Rig::new(RenderMode::HalfBlock);
-    r.step(3);
-    r.press(enter());
-    r.step(2);
-    r.press(enter());
-    r.step_until(400, |p| *p == Phase::Holding);
+    let mut r = Rig::holding();
     r.step(3);
     assert!(
         !r.app.take_bell(),
@@ -896,12 +893,7 @@ fn esc_never_quits_and_keys_do_not_pass_through_the_help() {
 /// q quits at once.
 #[test]
 fn quitting_while_holding_asks_first() {
-    let mut r = Rig::new(RenderMode::HalfBlock);
-    r.step(3);
-    r.press(enter());
-    r.step(2);
-    r.press(enter());
-    r.step_until(400, |p| *p == Phase::Holding);
+    let mut r = Rig::holding();
     assert_eq!(r.press(key('q')), vec![]);
     let q = r.app.quit_question().unwrap();
     assert!(
@@ -940,12 +932,7 @@ fn quitting_while_holding_asks_first() {
 /// it and resume the loop.
 #[test]
 fn camera_lost_alarm_until_frames_come_again() {
-    let mut r = Rig::new(RenderMode::HalfBlock);
-    r.step(3);
-    r.press(enter());
-    r.step(2);
-    r.press(enter());
-    r.step_until(400, |p| *p == Phase::Holding);
+    let mut r = Rig::holding();
     let why = "camera indi://127.0.0.1:7624/smfcouple Camera: the device is gone from the server";
     let fx = r.cl.command(Command::CameraDown(why.into()));
     assert!(fx.contains(&smfcouple::core::acquire::Effect::StopStage));
@@ -977,12 +964,7 @@ fn camera_lost_alarm_until_frames_come_again() {
 /// back the alarm goes and the loop resumes.
 #[test]
 fn stage_link_alarm_while_down_and_gone_when_back() {
-    let mut r = Rig::new(RenderMode::HalfBlock);
-    r.step(3);
-    r.press(enter());
-    r.step(2);
-    r.press(enter());
-    r.step_until(400, |p| *p == Phase::Holding);
+    let mut r = Rig::holding();
     let why = "stage link to tcp://127.0.0.1:7001 lost: connection refused";
     for (l, m) in messages(&r.cl.command(Command::StageLinkDown(why.into()))) {
         r.app.push_message(l, m);
