@@ -103,6 +103,16 @@ impl FitsReader {
                 (h, info)
             }
         };
+        Self::from_handle(handle, file, info, opts)
+    }
+
+    /// The reader over an opened, validated file: its image HDUs listed.
+    fn from_handle(
+        handle: Handle,
+        file: String,
+        info: Vec<HduInfo>,
+        opts: &ReadOptions,
+    ) -> Result<Self, FitsError> {
         let hdus = info.len();
         let mut reader = Self {
             handle,
@@ -138,23 +148,7 @@ impl FitsReader {
         }
         let info = validate::walk(&mut bytes.as_slice(), &file, opts)?;
         let handle = Handle::open_memory(name, bytes).map_err(|e| open_error(&file, e))?;
-        let hdus = info.len();
-        let mut reader = Self {
-            handle,
-            file,
-            hdus,
-            slots: Vec::new(),
-            opts: opts.clone(),
-            info,
-        };
-        reader.scan()?;
-        if reader.slots.is_empty() {
-            return Err(FitsError::NoImage {
-                file: reader.file,
-                hdus,
-            });
-        }
-        Ok(reader)
+        Self::from_handle(handle, file, info, opts)
     }
 
     /// The file, as named in messages and in `meta.source`.

@@ -8,6 +8,7 @@
 //! (a BLOB included), a malformed one ends the stream with an error that
 //! says what was wrong, and nothing here panics on what a peer sends.
 
+use crate::core::sim::scene::{civil_from_days, days_from_civil};
 use base64::Engine;
 use quick_xml::events::{BytesStart, Event};
 use std::collections::HashMap;
@@ -437,16 +438,7 @@ pub fn timestamp() -> String {
         .unwrap_or_default();
     let secs = now.as_secs() as i64;
     let (days, rem) = (secs.div_euclid(86_400), secs.rem_euclid(86_400));
-    // Civil date from days since 1970-01-01 (H. Hinnant's algorithm).
-    let z = days + 719_468;
-    let era = z.div_euclid(146_097);
-    let doe = z - era * 146_097;
-    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
-    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
-    let mp = (5 * doy + 2) / 153;
-    let d = doy - (153 * mp + 2) / 5 + 1;
-    let m = if mp < 10 { mp + 3 } else { mp - 9 };
-    let y = yoe + era * 400 + i64::from(m <= 2);
+    let (y, m, d) = civil_from_days(days);
     format!(
         "{y:04}-{m:02}-{d:02}T{:02}:{:02}:{:02}.{:03}",
         rem / 3600,
@@ -471,14 +463,7 @@ pub fn parse_timestamp(s: &str) -> Option<f64> {
     if !(1..=12).contains(&m) || !(1..=31).contains(&day) || !(0.0..61.0).contains(&ss) {
         return None;
     }
-    // Days from 1970-01-01 to the civil date (H. Hinnant's algorithm).
-    let y = if m <= 2 { y - 1 } else { y };
-    let era = y.div_euclid(400);
-    let yoe = y - era * 400;
-    let mp = (m + 9) % 12;
-    let doy = (153 * mp + 2) / 5 + day - 1;
-    let doe = yoe * 365 + yoe / 4 - yoe / 100 + doy;
-    let days = era * 146_097 + doe - 719_468;
+    let days = days_from_civil(y, m, day);
     Some((days * 86_400 + hh * 3600 + mm * 60) as f64 + ss)
 }
 
