@@ -4,6 +4,7 @@
 
 use crate::commands::progress::Progress;
 use crate::core::contamination::{ContaminationSetup, contamination, parse_range};
+use crate::core::sim::scene::AoModel;
 use crate::io::plot;
 use std::io::Write;
 use std::path::PathBuf;
@@ -22,6 +23,10 @@ pub struct Args {
     /// D/r0′ of the AO-corrected residual (default: the scene default).
     #[arg(long)]
     pub d_over_r0_ao: Option<f64>,
+    /// The AO residual: the paper's r0 → r0′ model or the Fourier model
+    /// of an AO loop (the simulator's, at the scene's D/r0 and defaults).
+    #[arg(long, value_enum, default_value_t = AoModel::Paper)]
+    pub model: AoModel,
     /// Seed of the turbulence realizations.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
@@ -46,6 +51,7 @@ pub fn run(a: &Args) -> anyhow::Result<()> {
         flux_ratio: a.flux_ratio,
         realizations: a.realizations,
         seed: a.seed,
+        model: a.model,
         ..ContaminationSetup::default()
     };
     if let Some(v) = a.d_over_r0_ao {
@@ -74,9 +80,16 @@ pub fn run(a: &Args) -> anyhow::Result<()> {
         println!("{}", serde_json::to_string(&points)?);
         return Ok(());
     }
+    let model = match setup.model {
+        AoModel::Paper => format!("paper AO model D/r0' = {}", setup.d_over_r0_ao),
+        AoModel::Fourier => format!(
+            "Fourier AO model at D/r0 = {}, {} actuators",
+            setup.d_over_r0, setup.fourier.actuators
+        ),
+    };
     println!(
-        "Fig. 7: contamination F_c·η_c / (F_t·η_t), fiber on the target, flux ratio {}, D/r0' = {}, {} realizations",
-        setup.flux_ratio, setup.d_over_r0_ao, setup.realizations
+        "Fig. 7: contamination F_c·η_c / (F_t·η_t), fiber on the target, flux ratio {}, {model}, {} realizations",
+        setup.flux_ratio, setup.realizations
     );
     println!("{:>14} {:>12} {:>12}", "separation/MFD", "mean", "std");
     for p in &points {

@@ -34,7 +34,7 @@ use std::sync::Arc;
 
 #[derive(clap::Args, Debug)]
 pub struct Args {
-    /// A preset (single, binary, crossing) or a scene TOML file.
+    /// A preset (single, binary, crossing, fourier) or a scene TOML file.
     #[arg(long, default_value = "single")]
     pub scene: String,
     /// Simulator seed: the same seed gives the same frames, bit for bit.
@@ -61,6 +61,14 @@ pub struct Args {
     /// Fast tip/tilt on the star with this gain (0..1; default: the scene's).
     #[arg(long)]
     pub tip_tilt: Option<f64>,
+    /// The AO residual (default: the scene's `turbulence.ao_model`): the
+    /// paper's r0 → r0′ model or the Fourier model of an AO loop.
+    #[arg(long, value_enum)]
+    pub ao_model: Option<crate::core::sim::scene::AoModel>,
+    /// Exposure averaging: sub-steps of at most this many seconds per
+    /// frame (default: the scene's; 10 ms with the Fourier model).
+    #[arg(long, value_name = "SECONDS")]
+    pub exposure_step: Option<f64>,
     /// Per-frame telemetry: CSV when the name ends in .csv, else JSON lines.
     #[arg(long)]
     pub telemetry: Option<PathBuf>,
@@ -135,6 +143,8 @@ impl Default for Args {
             confirm_at: 30,
             target: Target::Centroid,
             tip_tilt: None,
+            ao_model: None,
+            exposure_step: None,
             telemetry: None,
             json: false,
             quiet: false,
@@ -259,6 +269,12 @@ pub fn build(a: &Args) -> anyhow::Result<ClosedLoop> {
             "--tip-tilt is a gain between 0 and 1, got {g}"
         );
         scene.tip_tilt = (g > 0.0).then_some(TipTilt { gain: g });
+    }
+    if let Some(m) = a.ao_model {
+        scene.turbulence.ao_model = m;
+    }
+    if let Some(s) = a.exposure_step {
+        scene.turbulence.exposure_step = Some(s);
     }
     if let Some(hz) = a.paced_hz {
         anyhow::ensure!(

@@ -15,7 +15,7 @@ use crate::tui::theme::{Theme, no_color_requested, user_theme_dir};
 
 #[derive(clap::Args, Debug, Clone)]
 pub struct Args {
-    /// A preset (single, binary, crossing) or a scene TOML file.
+    /// A preset (single, binary, crossing, fourier) or a scene TOML file.
     #[arg(long, default_value = "single")]
     pub scene: String,
     /// Simulator seed: the same seed gives the same frames, bit for bit.

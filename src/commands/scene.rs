@@ -13,7 +13,7 @@ pub struct Args {
 
 #[derive(clap::Subcommand, Debug, Clone)]
 pub enum Action {
-    /// Print a preset (single, binary, crossing) or a scene file as
+    /// Print a preset (single, binary, crossing, fourier) or a scene file as
     /// complete TOML, every field with a comment; `> my.toml` and edit it,
     /// then `--scene my.toml`.
     Show {
@@ -30,6 +30,7 @@ fn about(name: &str) -> &'static str {
         "single" => "the paper's single star, 35 px (3.9 MFD) from the fiber, 50 ms frames",
         "binary" => "a resolved companion 30 px away at 0.7 of the target's flux",
         "crossing" => "the fiber's straight path to the star runs over a reference spot",
+        "fourier" => "single, behind the Fourier model of an AO loop (Strehl 0.5)",
         _ => "",
     }
 }

@@ -9,7 +9,7 @@ use std::path::PathBuf;
 
 #[derive(clap::Args, Debug)]
 pub struct Args {
-    /// A preset (single, binary, crossing) or a scene TOML file.
+    /// A preset (single, binary, crossing, fourier) or a scene TOML file.
     #[arg(long, default_value = "single")]
     pub scene: String,
     /// Number of frames.

@@ -15,10 +15,16 @@
 //! default, so the periodic copies of the companion's halo sit ≥ 420 px away
 //! (at 10 MFD their halo is ~(90/420)^{11/3} ≈ 4·10⁻³ of the direct one).
 //! Realizations run on all cores; each draws its own seeded screen, so the
-//! result does not depend on the thread count.
+//! result does not depend on the thread count. The residual is the paper's
+//! model (the screen at D/r0′, part of its tilt removed) or the Fourier
+//! model (the simulator's `AoResidual` on the atmosphere at D/r0).
 
 use crate::core::frame::Point;
+use crate::core::sim::ao::{SETTLE_TIME, default_wind};
+use crate::core::sim::ao_residual::AoResidual;
+use crate::core::sim::fourier_ao::FourierAo;
 use crate::core::sim::optics::{Pupil, remove_tilt};
+use crate::core::sim::scene::AoModel;
 use crate::core::sim::screen::{PhaseScreen, ScreenParams};
 use num_complex::Complex64;
 use rand::SeedableRng;
@@ -47,6 +53,15 @@ pub struct ContaminationSetup {
     pub flux_ratio: f64,
     pub realizations: usize,
     pub seed: u64,
+    /// The AO residual: the paper's (D/r0′, `ao_tilt_gain`) or the Fourier
+    /// model's (`fourier` on an atmosphere of `d_over_r0`, the simulator's
+    /// own `AoResidual`).
+    pub model: AoModel,
+    /// D/r0 of the atmosphere (the Fourier model).
+    pub d_over_r0: f64,
+    pub fourier: FourierAo,
+    /// Frozen-flow wind, pupil diameters per second (the Fourier model).
+    pub wind: (f64, f64),
 }
 
 impl Default for ContaminationSetup {
@@ -62,6 +77,10 @@ impl Default for ContaminationSetup {
             flux_ratio: 1.0,
             realizations: 15,
             seed: 1,
+            model: AoModel::Paper,
+            d_over_r0: t.d_over_r0,
+            fourier: FourierAo::default(),
+            wind: default_wind(),
         }
     }
 }
@@ -126,6 +145,9 @@ impl ContaminationSetup {
                 self.ao_tilt_gain.to_string(),
                 "a fraction between 0 and 1",
             );
+        }
+        if !pos(self.d_over_r0) {
+            return bad("d_over_r0", self.d_over_r0.to_string(), "a positive D/r0");
         }
         if !(self.flux_ratio.is_finite() && self.flux_ratio >= 0.0) {
             return bad("flux_ratio", self.flux_ratio.to_string(), "a ratio ≥ 0");
@@ -233,19 +255,34 @@ pub fn contamination(
     let screen_n = (4 * side).next_power_of_two();
     let params = ScreenParams {
         n: screen_n,
-        r0: d / setup.d_over_r0_ao,
+        r0: d / match setup.model {
+            AoModel::Paper => setup.d_over_r0_ao,
+            AoModel::Fourier => setup.d_over_r0,
+        },
         l0: setup.l0_over_d * d,
         subharmonics: true,
         highpass: 0.0,
     };
     let w = setup.mfd / 2.0;
+    let wind = (setup.wind.0 * d, setup.wind.1 * d);
     let one = |r: usize| -> Vec<f64> {
         let mut phase = ndarray::Array2::<f32>::zeros((side, side));
-        let screen = PhaseScreen::from_seed(params, setup.seed.wrapping_add(1000 + r as u64));
-        let x0 = (screen_n - side) as f64 / 2.0;
-        screen.sample_into(x0, x0, 1.0, &mut phase);
-        if setup.ao_tilt_gain > 0.0 {
-            remove_tilt(&pupil, &mut phase, setup.ao_tilt_gain);
+        let seed = setup.seed.wrapping_add(1000 + r as u64);
+        match setup.model {
+            AoModel::Paper => {
+                let screen = PhaseScreen::from_seed(params, seed);
+                // Whole screen pixels: a half-pixel offset would
+                // interpolate, and so smooth, the screen.
+                let x0 = ((screen_n - side) / 2) as f64;
+                screen.sample_into(x0, x0, 1.0, &mut phase);
+                if setup.ao_tilt_gain > 0.0 {
+                    remove_tilt(&pupil, &mut phase, setup.ao_tilt_gain);
+                }
+            }
+            AoModel::Fourier => {
+                AoResidual::new(&setup.fourier, params, &pupil, wind, seed)
+                    .phase_at(SETTLE_TIME, &mut phase);
+            }
         }
         let pf = pupil_field(&pupil, |i, j| phase[[j, i]] as f64);
         // The target at the origin, the fiber on it; the companion at a

@@ -1,14 +1,20 @@
 //! The paper's Fig. 1 experiment: peak intensity with AO off and on.
 //!
 //! For each realization a fresh von Kármán screen (with subharmonics) is
-//! drawn; the same screen gives the AO-off image at D/r0 and, scaled by
-//! (r0/r0′)^(5/6), the AO-on image at D/r0′ (the paper's AO model). The
-//! star sits on a pixel centre. Three figures are reported, each over the
-//! diffraction-limited peak: the image value at the star's position (the
-//! paper's "normalized on-axis intensity"), the image maximum anywhere, and
-//! the peak of the mean PSF.
+//! drawn; the same screen gives the AO-off image at D/r0 and the AO-on
+//! image: with the paper's model the screen scaled by (r0/r0′)^(5/6) (D/r0′)
+//! and part of its tilt removed; with the Fourier model the simulator's own
+//! `AoResidual` of that screen, taken once its tip/tilt loop has settled.
+//! The star sits on a pixel centre and the pupil on whole screen pixels (a
+//! half-pixel offset would interpolate, and so smooth, the screen). Three
+//! figures are reported, each over the diffraction-limited peak: the image
+//! value at the star's position (the paper's "normalized on-axis
+//! intensity"), the image maximum anywhere, and the peak of the mean PSF.
 
+use super::ao_residual::AoResidual;
+use super::fourier_ao::FourierAo;
 use super::optics::{PsfEngine, Pupil, remove_tilt};
+use super::scene::AoModel;
 use super::screen::{PhaseScreen, ScreenParams};
 use crate::core::frame::Point;
 use ndarray::Array2;
@@ -26,6 +32,9 @@ pub struct AoStats {
 /// The Fig. 1 result.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct AoReport {
+    /// The AO model of the AO-on column ("paper" or "fourier").
+    #[serde(default)]
+    pub model: String,
     pub d_over_r0: f64,
     pub d_over_r0_ao: f64,
     pub off: AoStats,
@@ -46,6 +55,24 @@ pub struct AoSetup {
     /// The AO system's own tip/tilt removal, on the AO-on image only (the
     /// scene's `turbulence.ao_tilt_gain`).
     pub ao_tilt_gain: f64,
+    /// The AO-on model; with `Fourier`, `fourier` sets the system and
+    /// D/r0′ is not used.
+    pub model: AoModel,
+    pub fourier: FourierAo,
+    /// Frozen-flow wind, pupil diameters per second (the Fourier model's
+    /// servo lag).
+    pub wind: (f64, f64),
+}
+
+/// Time the Fourier model runs before it is sampled, seconds: the tip/tilt
+/// loop starts from rest and settles within a few tens of its steps.
+pub const SETTLE_TIME: f64 = 0.2;
+
+/// The default scene's wind in pupil diameters per second.
+pub fn default_wind() -> (f64, f64) {
+    let s = super::scene::Scene::default();
+    let k = 1.0 / (s.frame_period * s.pupil_diameter());
+    (s.turbulence.wind.x * k, s.turbulence.wind.y * k)
 }
 
 impl Default for AoSetup {
@@ -60,6 +87,9 @@ impl Default for AoSetup {
             subharmonics: t.subharmonics,
             tip_tilt_gain: 0.0,
             ao_tilt_gain: t.ao_tilt_gain,
+            model: AoModel::Paper,
+            fourier: FourierAo::default(),
+            wind: default_wind(),
         }
     }
 }
@@ -120,18 +150,33 @@ pub fn ao_experiment(
     let mut raw = Array2::<f32>::zeros((side, side));
     let mut ph = Array2::<f32>::zeros((side, side));
     let (mut off, mut on) = (Acc::new(n), Acc::new(n));
+    let x0 = ((setup.screen_size - side) / 2) as f64;
+    let wind = (setup.wind.0 * d, setup.wind.1 * d);
     for r in 0..realizations {
-        let screen = PhaseScreen::from_seed(params, seed.wrapping_add(r as u64));
-        let x0 = (setup.screen_size - side) as f64 / 2.0;
-        screen.sample_into(x0, x0, 1.0, &mut raw);
-        for (acc, scale, ao_tt) in [
-            (&mut off, 1.0f32, 0.0),
-            (&mut on, scale_on as f32, setup.ao_tilt_gain),
-        ] {
-            ph.assign(&raw);
-            ph.mapv_inplace(|v| v * scale);
-            if ao_tt > 0.0 {
-                remove_tilt(&pupil, &mut ph, ao_tt);
+        let seed_r = seed.wrapping_add(r as u64);
+        let mut fourier = None;
+        match setup.model {
+            AoModel::Paper => {
+                let screen = PhaseScreen::from_seed(params, seed_r);
+                screen.sample_into(x0, x0, 1.0, &mut raw);
+            }
+            AoModel::Fourier => {
+                let res = AoResidual::new(&setup.fourier, params, &pupil, wind, seed_r);
+                res.uncorrected_at(SETTLE_TIME, &mut raw);
+                fourier = Some(res);
+            }
+        }
+        for (acc, on) in [(&mut off, false), (&mut on, true)] {
+            match (&mut fourier, on) {
+                (Some(res), true) => res.phase_at(SETTLE_TIME, &mut ph),
+                (None, true) => {
+                    ph.assign(&raw);
+                    ph.mapv_inplace(|v| v * scale_on as f32);
+                    if setup.ao_tilt_gain > 0.0 {
+                        remove_tilt(&pupil, &mut ph, setup.ao_tilt_gain);
+                    }
+                }
+                (_, false) => ph.assign(&raw),
             }
             if setup.tip_tilt_gain > 0.0 {
                 remove_tilt(&pupil, &mut ph, setup.tip_tilt_gain);
@@ -145,8 +190,12 @@ pub fn ao_experiment(
         }
     }
     AoReport {
+        model: setup.model.name().into(),
         d_over_r0,
-        d_over_r0_ao,
+        d_over_r0_ao: match setup.model {
+            AoModel::Paper => d_over_r0_ao,
+            AoModel::Fourier => f64::NAN,
+        },
         off: off.stats(),
         on: on.stats(),
     }

@@ -1,7 +1,9 @@
 //! The acquisition-camera simulator (paper §2): turbulence, AO, PSFs,
 //! reference fibers, the fiber stage and the detector.
 pub mod ao;
+pub mod ao_residual;
 pub mod detector;
+pub mod fourier_ao;
 pub mod optics;
 pub mod scene;
 pub mod scene_doc;

@@ -6,6 +6,7 @@
 //! `validate` names the field of any out-of-range value.
 
 use super::detector::DetectorParams;
+use super::fourier_ao::{FourierAo, Integrator};
 use super::stage::StageParams;
 use crate::core::frame::Point;
 use serde::{Deserialize, Serialize};
@@ -60,6 +61,54 @@ pub struct Turbulence {
     /// Boiling: decorrelation time of the turbulence besides frozen flow,
     /// seconds; absent = pure frozen flow.
     pub boiling_time: Option<f64>,
+    /// Which AO residual the star sees: the paper's r0 → r0′ scaling
+    /// (`d_over_r0_ao`, `ao_tilt_gain`) or the Fourier-domain model of a
+    /// Shack–Hartmann system (`fourier`).
+    pub ao_model: AoModel,
+    /// The AO system of the Fourier model.
+    pub fourier: FourierAo,
+    /// Exposure averaging: each frame integrates the residual in sub-steps
+    /// of at most this many seconds; absent = the model's default (one
+    /// sample per frame with the paper's, `DEFAULT_FOURIER_EXPOSURE_STEP`
+    /// with the Fourier model).
+    pub exposure_step: Option<f64>,
+}
+
+/// The Fourier model's default exposure sub-step, seconds: four samples of
+/// a 50 ms frame, each further apart than the corrected residual's
+/// correlation time (5 ms with the 500 Hz loop), so each is a new
+/// realization of it; the simulator's frame stays under 1 ms.
+pub const DEFAULT_FOURIER_EXPOSURE_STEP: f64 = 0.0125;
+
+impl Turbulence {
+    /// The exposure sub-step in effect, seconds (None: one sample a frame).
+    pub fn effective_exposure_step(&self) -> Option<f64> {
+        self.exposure_step.or(match self.ao_model {
+            AoModel::Paper => None,
+            AoModel::Fourier => Some(DEFAULT_FOURIER_EXPOSURE_STEP),
+        })
+    }
+}
+
+/// The AO residual model.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum AoModel {
+    /// The paper's: the screen scaled to D/r0′ and part of its tilt removed.
+    #[default]
+    Paper,
+    /// Fitting error, servo lag, WFS noise and aliasing of a modelled AO
+    /// loop, with a tip/tilt loop and exposure averaging.
+    Fourier,
+}
+
+impl AoModel {
+    pub fn name(self) -> &'static str {
+        match self {
+            AoModel::Paper => "paper",
+            AoModel::Fourier => "fourier",
+        }
+    }
 }
 
 impl Default for Turbulence {
@@ -74,14 +123,17 @@ impl Default for Turbulence {
             subharmonics: true,
             fourier_actuators: None,
             boiling_time: None,
+            ao_model: AoModel::Paper,
+            fourier: FourierAo::default(),
+            exposure_step: None,
         }
     }
 }
 
 /// D/r0′ of the default AO model (see `ao`): normalized on-axis intensity
 /// ≈ 0.5 at D/r0 = 11 with the default screens and the AO's tip/tilt loop
-/// removing 80% of the residual tilt (with the full tilt left in, 0.5 needs
-/// D/r0′ ≈ 1.4; with all of it removed, ≈ 2.9).
+/// removing half of the residual tilt (`DEFAULT_AO_TILT_GAIN`; with the
+/// full tilt left in, 0.5 needs D/r0′ ≈ 1.4; with all of it removed, ≈ 2.9).
 pub const DEFAULT_D_OVER_R0_AO: f64 = 2.0;
 
 /// Default fraction of the residual tilt removed by the AO's own tip/tilt
@@ -235,6 +287,107 @@ impl Default for Scene {
     }
 }
 
+/// The most sub-steps a frame's exposure is split into.
+pub const MAX_SUBSTEPS: usize = 1000;
+
+fn validate_fourier(f: &FourierAo, diameter: f64) -> Result<(), SceneError> {
+    let field = |k: &str| format!("turbulence.fourier.{k}");
+    if !(f.actuators.is_finite() && f.actuators >= 0.0 && f.actuators <= diameter) {
+        return Err(invalid(
+            &field("actuators"),
+            format!(
+                "must be from 0 to the pupil diameter ({diameter:.1} px), got {}",
+                f.actuators
+            ),
+        ));
+    }
+    for (k, v) in [
+        ("wfs_rate", f.wfs_rate),
+        ("loop_gain", f.loop_gain),
+        ("wfs_pixels", f.wfs_pixels),
+    ] {
+        if !(v.is_finite() && v > 0.0) {
+            return Err(invalid(
+                &field(k),
+                format!("must be a positive number, got {v}"),
+            ));
+        }
+    }
+    if f.guide_photons.is_nan() || f.guide_photons <= 0.0 {
+        return Err(invalid(
+            &field("guide_photons"),
+            format!("must be positive (inf: no noise), got {}", f.guide_photons),
+        ));
+    }
+    if !(f.wfs_read_noise.is_finite() && f.wfs_read_noise >= 0.0) {
+        return Err(invalid(
+            &field("wfs_read_noise"),
+            format!("must be ≥ 0, got {}", f.wfs_read_noise),
+        ));
+    }
+    let check_loop = |name: &str, lp: Integrator, min_delay: f64| {
+        if !(lp.delay.is_finite() && (min_delay..=8.0).contains(&lp.delay)) {
+            return Err(invalid(
+                &format!("{name}delay"),
+                format!("must be from {min_delay} to 8 frames, got {}", lp.delay),
+            ));
+        }
+        if !lp.is_stable() {
+            return Err(invalid(
+                &format!("{name}gain"),
+                format!(
+                    "{} with a delay of {} frames makes the loop unstable",
+                    lp.gain, lp.delay
+                ),
+            ));
+        }
+        Ok(())
+    };
+    check_loop(
+        "turbulence.fourier.loop_",
+        Integrator {
+            rate: f.wfs_rate,
+            gain: f.loop_gain,
+            delay: f.loop_delay,
+        },
+        0.0,
+    )?;
+    if let Some(tt) = &f.tip_tilt {
+        if !(tt.rate.is_finite() && tt.rate > 0.0) {
+            return Err(invalid(
+                "turbulence.fourier.tip_tilt.rate",
+                format!("must be a positive number, got {}", tt.rate),
+            ));
+        }
+        check_loop(
+            "turbulence.fourier.tip_tilt.",
+            Integrator {
+                rate: tt.rate,
+                gain: tt.gain,
+                delay: tt.delay,
+            },
+            1.0,
+        )?;
+        for (i, v) in tt.vibrations.iter().enumerate() {
+            let good = v.frequency.is_finite()
+                && v.frequency > 0.0
+                && v.amplitude.is_finite()
+                && v.amplitude >= 0.0
+                && v.angle.is_finite();
+            if !good {
+                return Err(invalid(
+                    &format!("turbulence.fourier.tip_tilt.vibrations[{i}]"),
+                    format!(
+                        "expected frequency > 0 Hz, amplitude ≥ 0 λ/D, a finite angle; got {} Hz, {} λ/D, {}°",
+                        v.frequency, v.amplitude, v.angle
+                    ),
+                ));
+            }
+        }
+    }
+    Ok(())
+}
+
 /// A FITS header value.
 #[derive(Clone, Debug, PartialEq)]
 pub enum KeyValue {
@@ -243,7 +396,7 @@ pub enum KeyValue {
 }
 
 /// Names of the built-in presets.
-pub const PRESETS: [&str; 3] = ["single", "binary", "crossing"];
+pub const PRESETS: [&str; 4] = ["single", "binary", "crossing", "fourier"];
 
 /// The largest frame side the simulator takes, pixels.
 pub const MAX_FRAME_SIZE: usize = 1024;
@@ -277,6 +430,15 @@ impl Scene {
                     ..base
                 })
             }
+            // The single star behind the Fourier model of an AO loop.
+            "fourier" => Some(Scene {
+                name: "fourier".into(),
+                turbulence: Turbulence {
+                    ao_model: AoModel::Fourier,
+                    ..Turbulence::default()
+                },
+                ..base
+            }),
             _ => None,
         }
     }
@@ -419,6 +581,22 @@ impl Scene {
         finite("turbulence.wind", t.wind)?;
         if let Some(tau) = t.boiling_time {
             pos("turbulence.boiling_time", tau)?;
+        }
+        if let Some(s) = t.exposure_step {
+            pos("turbulence.exposure_step", s)?;
+            if self.frame_period / s > MAX_SUBSTEPS as f64 {
+                return Err(invalid(
+                    "turbulence.exposure_step",
+                    format!(
+                        "gives {:.0} sub-steps per frame of {} s; at most {MAX_SUBSTEPS}",
+                        (self.frame_period / s).ceil(),
+                        self.frame_period
+                    ),
+                ));
+            }
+        }
+        if t.ao_model == AoModel::Fourier {
+            validate_fourier(&t.fourier, self.pupil_diameter())?;
         }
         if !t.screen_size.is_power_of_two()
             || (t.screen_size as f64) < self.pupil_diameter() + 2.0

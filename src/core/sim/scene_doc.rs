@@ -121,6 +121,50 @@ const LAYOUT: &[Doc] = &[
         "Decorrelation time of the turbulence besides frozen flow, seconds; absent: pure frozen flow.",
         "0.5",
     ),
+    key(
+        "ao_model",
+        "The AO residual: \"paper\" (r0 → r0′ with d_over_r0_ao, ao_tilt_gain) or \"fourier\" (the AO loop of [turbulence.fourier]).",
+    ),
+    opt(
+        "exposure_step",
+        "Exposure averaging: sub-steps of at most this many seconds per frame; absent: one sample per frame (paper), 0.0125 s (fourier).",
+        "0.0125",
+    ),
+    section(
+        "turbulence.fourier",
+        "The AO loop of the Fourier model (fitting error, servo lag, WFS noise, aliasing).",
+    ),
+    key(
+        "actuators",
+        "Actuators (and subapertures) across the pupil; the control radius is actuators/2 λ/D; 0: no correction.",
+    ),
+    key("wfs_rate", "Wavefront-sensor frame rate, Hz."),
+    key(
+        "loop_delay",
+        "Total loop delay (integration, read-out, computation), WFS frames.",
+    ),
+    key("loop_gain", "Integrator gain (the loop must be stable)."),
+    key(
+        "guide_photons",
+        "Guide-star photons per subaperture per WFS frame (inf: no noise).",
+    ),
+    key("wfs_read_noise", "WFS read noise, electrons rms per pixel."),
+    key(
+        "wfs_pixels",
+        "WFS pixels per subaperture used in the centroid.",
+    ),
+    key("aliasing", "Include the WFS aliasing."),
+    opt_section(
+        "turbulence.fourier.tip_tilt",
+        "The tip/tilt loop that sets the image motion; absent: the high-order residual's own tilt.",
+    ),
+    key("rate", "Loop rate, Hz."),
+    key("gain", "Integrator gain."),
+    key("delay", "Total delay, loop frames (1 to 8)."),
+    key(
+        "vibrations",
+        "Vibration lines, each an inline table of frequency (Hz), amplitude (λ/D rms along its axis) and angle (degrees from +x).",
+    ),
     section("star", "The target star."),
     key(
         "position",
@@ -247,7 +291,7 @@ pub fn commented_toml(scene: &Scene) -> Result<String, SceneError> {
                 doc,
                 optional,
             } => {
-                let t = root.get(*name).and_then(|v| v.as_table()).cloned();
+                let t = lookup(&root, name).cloned();
                 absent = *optional && t.is_none();
                 out.push_str(&format!("\n# {doc}\n"));
                 out.push_str(&format!("{}[{name}]\n", if absent { "# " } else { "" }));
@@ -274,6 +318,15 @@ pub fn commented_toml(scene: &Scene) -> Result<String, SceneError> {
     Ok(out)
 }
 
+/// The table at a dotted section path (`turbulence.fourier`).
+fn lookup<'a>(root: &'a toml::Table, path: &str) -> Option<&'a toml::Table> {
+    let mut t = root;
+    for part in path.split('.') {
+        t = t.get(part)?.as_table()?;
+    }
+    Some(t)
+}
+
 /// The default value of a key of an absent optional section, from the
 /// section's own `Default` (the section is the last header in `out`).
 fn absent_default(d: &Doc, out: &str) -> String {
@@ -288,6 +341,9 @@ fn absent_default(d: &Doc, out: &str) -> String {
     let defaults = match section {
         "companion" => toml::Value::try_from(super::scene::Companion::default()).ok(),
         "tip_tilt" => toml::Value::try_from(super::scene::TipTilt::default()).ok(),
+        "turbulence.fourier.tip_tilt" => {
+            toml::Value::try_from(super::fourier_ao::TipTiltLoop::default()).ok()
+        }
         _ => None,
     };
     defaults
@@ -342,6 +398,7 @@ mod tests {
         full.tip_tilt = Some(TipTilt::default());
         full.turbulence.fourier_actuators = Some(40.0);
         full.turbulence.boiling_time = Some(0.5);
+        full.turbulence.exposure_step = Some(0.01);
         let mut fields = Vec::new();
         leaves(&toml::Value::try_from(&full).unwrap(), "", &mut fields);
         let mut docs = documented();
@@ -383,5 +440,6 @@ mod tests {
         assert_eq!(scene.tip_tilt, Some(TipTilt::default()));
         assert_eq!(scene.turbulence.fourier_actuators, Some(40.0));
         assert_eq!(scene.turbulence.boiling_time, Some(0.5));
+        assert_eq!(scene.turbulence.exposure_step, Some(0.0125));
     }
 }

@@ -87,9 +87,17 @@ fn signed(k: usize, n: usize) -> f64 {
 /// Kolmogorov; with cell averages it is 0.97), the refinement of Johansson
 /// & Gavel (1994) over Lane et al. (1992).
 fn subharmonic_modes(p: &ScreenParams) -> Vec<(f64, f64, f64)> {
+    subharmonic_cells(1.0 / p.n as f64, |fx, fy| {
+        von_karman_psd(fx.hypot(fy), p.r0, p.l0)
+    })
+}
+
+/// The three levels of 3 × 3 subharmonics below a grid of spacing `df`
+/// for any (possibly anisotropic) PSD: (fx, fy, √⟨Φ⟩·Δf_p), each weight
+/// the PSD averaged over its cell on 8 × 8 midpoints.
+pub fn subharmonic_cells(df: f64, psd: impl Fn(f64, f64) -> f64) -> Vec<(f64, f64, f64)> {
     const SUB: usize = 8;
     let mut modes = Vec::with_capacity(24);
-    let df = 1.0 / p.n as f64;
     for level in 1..=3 {
         let dfp = df / 3f64.powi(level);
         for j in -1i32..=1 {
@@ -103,7 +111,7 @@ fn subharmonic_modes(p: &ScreenParams) -> Vec<(f64, f64, f64)> {
                     for a in 0..SUB {
                         let ox = ((a as f64 + 0.5) / SUB as f64 - 0.5) * dfp;
                         let oy = ((b as f64 + 0.5) / SUB as f64 - 0.5) * dfp;
-                        mean += von_karman_psd((fx + ox).hypot(fy + oy), p.r0, p.l0);
+                        mean += psd(fx + ox, fy + oy);
                     }
                 }
                 mean /= (SUB * SUB) as f64;
@@ -269,7 +277,7 @@ impl PhaseScreen {
     /// by `scale`. Integer-aligned offsets copy the grid exactly; the
     /// subharmonics are evaluated separably (row factor × column factor).
     pub fn sample_into(&self, x0: f64, y0: f64, scale: f64, out: &mut Array2<f32>) {
-        let (ny, nx) = out.dim();
+        let ny = out.nrows();
         let (xs, ys) = (x0 + self.offset.0, y0 + self.offset.1);
         let n = self.params.n;
         let (fx, fy) = (xs.floor(), ys.floor());
@@ -278,6 +286,24 @@ impl PhaseScreen {
         let by = (fy as i64).rem_euclid(n as i64) as usize;
         let g = &self.grid;
         let s = scale as f32;
+        if tx == 0.0 && ty == 0.0 {
+            // Whole-pixel translation: rows copied, wrapping at the edge.
+            for j in 0..ny {
+                let src = g.row((by + j) % n);
+                for (i, o) in out.row_mut(j).iter_mut().enumerate() {
+                    *o = src[(bx + i) % n] * s;
+                }
+            }
+        } else {
+            self.bilinear_into(bx, by, tx, ty, s, out);
+        }
+        self.add_subharmonics(xs, ys, scale, out);
+    }
+
+    fn bilinear_into(&self, bx: usize, by: usize, tx: f32, ty: f32, s: f32, out: &mut Array2<f32>) {
+        let (ny, nx) = out.dim();
+        let n = self.params.n;
+        let g = &self.grid;
         for j in 0..ny {
             let y0i = (by + j) % n;
             let y1i = (y0i + 1) % n;
@@ -289,6 +315,10 @@ impl PhaseScreen {
                 out[[j, i]] = (a * (1.0 - ty) + b * ty) * s;
             }
         }
+    }
+
+    fn add_subharmonics(&self, xs: f64, ys: f64, scale: f64, out: &mut Array2<f32>) {
+        let (ny, nx) = out.dim();
         if self.subs.is_empty() {
             return;
         }
@@ -308,6 +338,97 @@ impl PhaseScreen {
                     out[[j, i]] += (re * scale) as f32;
                 }
             }
+        }
+    }
+}
+
+/// The least-squares tilt of a screen seen through a pupil, for every
+/// position of the screen: what a tip/tilt sensor measures as the screen
+/// flows by, looked up in O(1) instead of fitting the sampled phase.
+#[derive(Clone, Debug)]
+pub struct TiltMap {
+    n: usize,
+    /// Tilt (rad per pupil pixel, x and y) of the grid part at each integer
+    /// translation.
+    x: Array2<f32>,
+    y: Array2<f32>,
+    /// (fx, fy, tilt of the mode along x, along y) of each subharmonic.
+    subs: Vec<(f64, f64, Complex64, Complex64)>,
+}
+
+impl TiltMap {
+    /// The tilt (x, y), rad per pupil pixel, of the phase `PhaseScreen::
+    /// sample_into(0, 0, …)` would give at screen translation `offset`:
+    /// bilinear in the grid part (exact, as the sampling is), analytic in
+    /// the subharmonics.
+    pub fn at(&self, offset: (f64, f64)) -> (f64, f64) {
+        let n = self.n;
+        let (fx, fy) = (offset.0.floor(), offset.1.floor());
+        let (tx, ty) = (offset.0 - fx, offset.1 - fy);
+        let x0 = (fx as i64).rem_euclid(n as i64) as usize;
+        let y0 = (fy as i64).rem_euclid(n as i64) as usize;
+        let (x1, y1) = ((x0 + 1) % n, (y0 + 1) % n);
+        let bil = |g: &Array2<f32>| {
+            let a = g[[y0, x0]] as f64 * (1.0 - tx) + g[[y0, x1]] as f64 * tx;
+            let b = g[[y1, x0]] as f64 * (1.0 - tx) + g[[y1, x1]] as f64 * tx;
+            a * (1.0 - ty) + b * ty
+        };
+        let (mut sx, mut sy) = (bil(&self.x), bil(&self.y));
+        for &(mfx, mfy, cx, cy) in &self.subs {
+            let e = Complex64::from_polar(1.0, 2.0 * PI * (mfx * offset.0 + mfy * offset.1));
+            sx += (cx * e).re;
+            sy += (cy * e).re;
+        }
+        (sx, sy)
+    }
+}
+
+impl PhaseScreen {
+    /// The tilt map of this screen behind `weights` (`[[j, i]]` over the
+    /// sampled box: the tilt is Σ w·φ, e.g. u/Σu² over an open pupil),
+    /// by one FFT correlation of the grid.
+    pub fn tilt_map(&self, wx: &Array2<f64>, wy: &Array2<f64>) -> TiltMap {
+        let n = self.params.n;
+        let mut g: Vec<Complex64> = self
+            .grid
+            .iter()
+            .map(|&v| Complex64::new(v as f64, 0.0))
+            .collect();
+        fft2_inplace(&mut g, n);
+        let corr = |w: &Array2<f64>| {
+            let mut b = vec![Complex64::new(0.0, 0.0); n * n];
+            for ((j, i), &v) in w.indexed_iter() {
+                b[(j % n) * n + (i % n)] += v;
+            }
+            fft2_inplace(&mut b, n);
+            // c[s] = Σ_p w[p] g[s + p]: C = G·conj(W); the inverse FFT as
+            // conj(FFT(conj(·)))/n².
+            for (bk, gk) in b.iter_mut().zip(&g) {
+                *bk = (gk * bk.conj()).conj();
+            }
+            fft2_inplace(&mut b, n);
+            let scale = 1.0 / (n * n) as f64;
+            Array2::from_shape_fn((n, n), |(y, x)| (b[y * n + x].re * scale) as f32)
+        };
+        let subs = self
+            .subs
+            .iter()
+            .map(|&(fx, fy, c)| {
+                let mut sx = Complex64::new(0.0, 0.0);
+                let mut sy = Complex64::new(0.0, 0.0);
+                for ((j, i), &w) in wx.indexed_iter() {
+                    let e = Complex64::from_polar(1.0, 2.0 * PI * (fx * i as f64 + fy * j as f64));
+                    sx += e * w;
+                    sy += e * wy[[j, i]];
+                }
+                (fx, fy, c * sx, c * sy)
+            })
+            .collect();
+        TiltMap {
+            n,
+            x: corr(wx),
+            y: corr(wy),
+            subs,
         }
     }
 }

@@ -9,9 +9,10 @@
 //! rotation) moved them. All randomness comes from seeds: the same seed
 //! gives bit-identical frames.
 
+use super::ao_residual::AoResidual;
 use super::detector::Detector;
 use super::optics::{PsfEngine, Pupil, remove_tilt};
-use super::scene::{Scene, SceneError, date_obs};
+use super::scene::{AoModel, MAX_SUBSTEPS, Scene, SceneError, date_obs};
 use super::screen::{PhaseScreen, ScreenParams};
 use super::stage::StageModel;
 use crate::core::frame::{Frame, FrameMeta, Point, StarField};
@@ -19,6 +20,7 @@ use ndarray::Array2;
 use num_complex::Complex32;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
+use std::sync::Mutex;
 
 /// Seeds of the independent random streams, derived from the run seed.
 const SCREEN_STREAM: u64 = 0x5343_5245_454e;
@@ -158,17 +160,47 @@ struct Boiling {
     buf: Array2<f32>,
 }
 
+/// Render groups of exposure averaging (two: the cores of this class of
+/// machine; fixed, so that the sum's rounding is too).
+const SUBSTEP_GROUPS: usize = 2;
+
+/// One group's engine and accumulators.
+struct SubRender {
+    engine: PsfEngine,
+    image: Array2<f32>,
+    /// Each star's field of the middle sub-step, if this group renders it.
+    fields: Vec<Array2<Complex32>>,
+    scratch: Array2<Complex32>,
+}
+
+/// The AO residual the star sees (scene `turbulence.ao_model`).
+enum Residual {
+    /// The paper's model: the atmosphere's screen scaled to D/r0′, part of
+    /// its tilt removed, frozen flow and optional boiling.
+    Paper {
+        screen: PhaseScreen,
+        ao_scale: f64,
+        /// The AO system's own tip/tilt removal (0 when AO is off).
+        ao_tilt_gain: f64,
+        boil: Option<Box<Boiling>>,
+    },
+    /// The Fourier-domain model (`ao_residual`), evolving in seconds.
+    Fourier(Box<AoResidual>),
+}
+
 /// The in-process camera + stage simulator.
 pub struct Simulator {
     scene: Scene,
     seed: u64,
     engine: PsfEngine,
-    screen: PhaseScreen,
+    residual: Residual,
     phase: Array2<f32>,
-    ao_scale: f64,
-    /// The AO system's own tip/tilt removal (0 when AO is off).
-    ao_tilt_gain: f64,
-    boil: Option<Boiling>,
+    /// Sub-steps each frame's exposure is averaged over.
+    substeps: usize,
+    /// The sub-steps' phases of the current frame.
+    phases: Vec<Array2<f32>>,
+    /// The render groups of exposure averaging.
+    groups: Vec<Mutex<SubRender>>,
     refs: RefSpots,
     detector: Detector,
     noise: ChaCha8Rng,
@@ -198,33 +230,68 @@ impl Simulator {
             // Fourier-filter AO: the DM removes |fx|, |fy| < N_act/(2D).
             highpass: t.fourier_actuators.map_or(0.0, |n| n / (2.0 * d)),
         };
-        let screen = PhaseScreen::from_seed(params, seed ^ SCREEN_STREAM);
-        let boil = t.boiling_time.map(|tau| Boiling {
-            other: PhaseScreen::from_seed(params, (seed ^ SCREEN_STREAM).wrapping_add(1)),
-            theta: 0.0,
-            rate: scene.frame_period / tau,
-            epoch: 1,
-            buf: Array2::zeros((side, side)),
-        });
-        // r0 → r0′: the phase scales as r0^(−5/6).
-        let ao_scale = match (t.fourier_actuators, t.d_over_r0_ao) {
-            (Some(_), _) | (None, None) => 1.0,
-            (None, Some(a)) => (a / t.d_over_r0).powf(5.0 / 6.0),
+        let residual = match t.ao_model {
+            AoModel::Fourier => {
+                let atm = ScreenParams {
+                    subharmonics: t.subharmonics,
+                    highpass: 0.0,
+                    ..params
+                };
+                // The scene's wind is per frame; the model runs in seconds.
+                let wind = (t.wind.x / scene.frame_period, t.wind.y / scene.frame_period);
+                Residual::Fourier(Box::new(AoResidual::new(
+                    &t.fourier,
+                    atm,
+                    &pupil,
+                    wind,
+                    seed ^ SCREEN_STREAM,
+                )))
+            }
+            AoModel::Paper => {
+                let screen = PhaseScreen::from_seed(params, seed ^ SCREEN_STREAM);
+                let boil = t.boiling_time.map(|tau| {
+                    Box::new(Boiling {
+                        other: PhaseScreen::from_seed(
+                            params,
+                            (seed ^ SCREEN_STREAM).wrapping_add(1),
+                        ),
+                        theta: 0.0,
+                        rate: scene.frame_period / tau,
+                        epoch: 1,
+                        buf: Array2::zeros((side, side)),
+                    })
+                });
+                // r0 → r0′: the phase scales as r0^(−5/6).
+                let ao_scale = match (t.fourier_actuators, t.d_over_r0_ao) {
+                    (Some(_), _) | (None, None) => 1.0,
+                    (None, Some(a)) => (a / t.d_over_r0).powf(5.0 / 6.0),
+                };
+                let ao_tilt_gain = match (t.fourier_actuators, t.d_over_r0_ao) {
+                    (None, Some(_)) => t.ao_tilt_gain,
+                    _ => 0.0,
+                };
+                Residual::Paper {
+                    screen,
+                    ao_scale,
+                    ao_tilt_gain,
+                    boil,
+                }
+            }
         };
-        let ao_tilt_gain = match (t.fourier_actuators, t.d_over_r0_ao) {
-            (None, Some(_)) => t.ao_tilt_gain,
-            _ => 0.0,
-        };
+        let substeps = t
+            .effective_exposure_step()
+            .map_or(1, |s| (scene.frame_period / s).ceil() as usize)
+            .clamp(1, MAX_SUBSTEPS);
         let detector = Detector::new(scene.detector.clone(), n, n);
         let stage = StageModel::new(scene.stage.clone(), scene.fiber_start);
         Ok(Self {
             refs: RefSpots::new(&scene),
             engine: PsfEngine::new(pupil),
-            screen,
+            residual,
             phase: Array2::zeros((side, side)),
-            ao_scale,
-            ao_tilt_gain,
-            boil,
+            substeps,
+            phases: Vec::new(),
+            groups: Vec::new(),
             detector,
             noise: ChaCha8Rng::seed_from_u64(seed ^ NOISE_STREAM),
             stage,
@@ -337,50 +404,92 @@ impl Simulator {
     /// The pupil phase the star sees now (radians, the pupil's bounding box),
     /// AO model and fast tip/tilt applied.
     pub fn current_phase(&mut self) -> &Array2<f32> {
-        match &mut self.boil {
-            None => self
-                .screen
-                .sample_into(0.0, 0.0, self.ao_scale, &mut self.phase),
-            Some(b) => {
-                let (c, s) = (b.theta.cos(), b.theta.sin());
-                self.screen
-                    .sample_into(0.0, 0.0, self.ao_scale * c, &mut self.phase);
-                b.other.sample_into(0.0, 0.0, self.ao_scale * s, &mut b.buf);
-                self.phase += &b.buf;
+        self.phase_at(0);
+        &self.phase
+    }
+
+    /// Sub-steps each frame's exposure is averaged over.
+    pub fn substeps(&self) -> usize {
+        self.substeps
+    }
+
+    /// The residual phase `k` sub-steps into the current frame.
+    fn phase_at(&mut self, k: usize) {
+        let frac = k as f64 / self.substeps as f64;
+        match &mut self.residual {
+            Residual::Paper {
+                screen,
+                ao_scale,
+                ao_tilt_gain,
+                boil,
+            } => {
+                // Within a frame the screen flows on by a fraction of the
+                // frame's wind (k = 0 is the frame's start).
+                let w = self.scene.turbulence.wind * frac;
+                match boil {
+                    None => screen.sample_into(w.x, w.y, *ao_scale, &mut self.phase),
+                    Some(b) => {
+                        let theta = b.theta + b.rate * frac;
+                        let (c, s) = (theta.cos(), theta.sin());
+                        screen.sample_into(w.x, w.y, *ao_scale * c, &mut self.phase);
+                        b.other.sample_into(w.x, w.y, *ao_scale * s, &mut b.buf);
+                        self.phase += &b.buf;
+                    }
+                }
+                if *ao_tilt_gain > 0.0 {
+                    remove_tilt(self.engine.pupil(), &mut self.phase, *ao_tilt_gain);
+                }
             }
-        }
-        if self.ao_tilt_gain > 0.0 {
-            remove_tilt(self.engine.pupil(), &mut self.phase, self.ao_tilt_gain);
+            Residual::Fourier(r) => {
+                r.phase_at(self.t + frac * self.scene.frame_period, &mut self.phase);
+            }
         }
         if let Some(tt) = &self.scene.tip_tilt {
             remove_tilt(self.engine.pupil(), &mut self.phase, tt.gain);
         }
-        &self.phase
     }
 
     /// Render the current frame, then advance by one frame period.
+    ///
+    /// With sub-steps the image is the mean of the sub-steps' intensities
+    /// (the exposure integrates the moving residual); the star field kept
+    /// for coupling is the middle sub-step's.
     pub fn step(&mut self) -> Frame {
         let n = self.scene.size;
         let mut image = Array2::<f32>::zeros((n, n));
-        self.current_phase();
         let positions = self.star_positions();
-        let mut fields = Vec::with_capacity(positions.len());
-        for (pos, (name, flux)) in positions.into_iter().zip(self.star_fluxes()) {
-            let mut field = Array2::<Complex32>::zeros((n, n));
+        let fluxes = self.star_fluxes();
+        let mut fields: Vec<StarField> = positions
+            .iter()
+            .zip(&fluxes)
+            .map(|(pos, (name, flux))| StarField {
+                name: name.clone(),
+                flux: *flux,
+                position: *pos,
+                origin: (0, 0),
+                field: Array2::<Complex32>::zeros((n, n)),
+            })
+            .collect();
+        let ns = self.substeps;
+        let on_chip = |p: Point| {
             // The FFT grid is periodic: a star off the detector would wrap
             // round to the far side, so it is not rendered at all.
-            let on_chip = |v: f64| (0.0..=(n - 1) as f64).contains(&v);
-            if on_chip(pos.x) && on_chip(pos.y) {
-                self.engine
-                    .render(self.phase.view(), pos, flux, &mut field, Some(&mut image));
+            let c = |v: f64| (0.0..=(n - 1) as f64).contains(&v);
+            c(p.x) && c(p.y)
+        };
+        if ns == 1 {
+            self.phase_at(0);
+            for f in fields.iter_mut().filter(|f| on_chip(f.position)) {
+                self.engine.render(
+                    self.phase.view(),
+                    f.position,
+                    f.flux,
+                    &mut f.field,
+                    Some(&mut image),
+                );
             }
-            fields.push(StarField {
-                name,
-                flux,
-                position: pos,
-                origin: (0, 0),
-                field,
-            });
+        } else {
+            self.render_substeps(&mut fields, &mut image, &on_chip);
         }
         if self.refs_on {
             let spots = self.reference_positions();
@@ -409,25 +518,111 @@ impl Simulator {
         }
     }
 
+    /// The exposure in `substeps` samples: the phases in order (the residual
+    /// evolves), then the renders in `SUBSTEP_GROUPS` fixed groups on the
+    /// cores (group g takes sub-steps g, g + G, …), summed group by group,
+    /// so the frame does not depend on the number of cores.
+    fn render_substeps(
+        &mut self,
+        fields: &mut [StarField],
+        image: &mut Array2<f32>,
+        on_chip: &dyn Fn(Point) -> bool,
+    ) {
+        let ns = self.substeps;
+        let mid = ns / 2;
+        let share = 1.0 / ns as f64;
+        let n = self.scene.size;
+        let side = self.engine.pupil().side();
+        while self.phases.len() < ns {
+            self.phases.push(Array2::zeros((side, side)));
+        }
+        for k in 0..ns {
+            self.phase_at(k);
+            self.phases[k].assign(&self.phase);
+        }
+        if self.groups.is_empty() {
+            self.groups = (0..SUBSTEP_GROUPS)
+                .map(|_| {
+                    Mutex::new(SubRender {
+                        engine: PsfEngine::new(self.engine.pupil().clone()),
+                        image: Array2::zeros((n, n)),
+                        fields: Vec::new(),
+                        scratch: Array2::zeros((n, n)),
+                    })
+                })
+                .collect();
+        }
+        let stars: Vec<(Point, f64, bool)> = fields
+            .iter()
+            .map(|f| (f.position, f.flux * share, on_chip(f.position)))
+            .collect();
+        let phases = &self.phases;
+        let groups = &self.groups;
+        let job = |g: usize| {
+            let Ok(mut guard) = groups[g].lock() else {
+                return;
+            };
+            let r = &mut *guard;
+            r.image.fill(0.0);
+            r.fields.resize_with(stars.len(), || Array2::zeros((n, n)));
+            for k in (g..ns).step_by(SUBSTEP_GROUPS) {
+                for (s, &(pos, flux, on)) in stars.iter().enumerate() {
+                    if !on {
+                        continue;
+                    }
+                    let target = if k == mid {
+                        &mut r.fields[s]
+                    } else {
+                        &mut r.scratch
+                    };
+                    r.engine
+                        .render(phases[k].view(), pos, flux, target, Some(&mut r.image));
+                }
+            }
+        };
+        let done = crate::core::forkjoin::run(SUBSTEP_GROUPS, job);
+        // A group whose helper failed is done again here.
+        for (g, d) in done.iter().enumerate() {
+            if d.is_none() {
+                job(g);
+            }
+        }
+        let gain = (ns as f32).sqrt();
+        for (g, m) in self.groups.iter().enumerate() {
+            let Ok(r) = m.lock() else { continue };
+            *image += &r.image;
+            if g == mid % SUBSTEP_GROUPS {
+                for (f, src) in fields.iter_mut().zip(&r.fields) {
+                    if on_chip(f.position) {
+                        f.field.zip_mut_with(src, |d, s| *d = s * gain);
+                    }
+                }
+            }
+        }
+    }
+
     /// Advance turbulence, time and stage by one frame period without
     /// rendering.
     pub fn advance(&mut self) {
         let dt = self.scene.frame_period;
         let w = self.scene.turbulence.wind;
-        self.screen.advance(w.x, w.y);
-        if let Some(b) = &mut self.boil {
-            b.other.advance(w.x, w.y);
-            b.theta += b.rate;
-            if b.theta >= std::f64::consts::FRAC_PI_2 {
-                // The first screen's weight reached zero: the second takes
-                // its place and a fresh one enters with weight zero.
-                b.theta -= std::f64::consts::FRAC_PI_2;
-                b.epoch += 1;
-                let fresh = PhaseScreen::from_seed(
-                    *self.screen.params(),
-                    (self.seed ^ SCREEN_STREAM).wrapping_add(b.epoch),
-                );
-                self.screen = std::mem::replace(&mut b.other, fresh);
+        if let Residual::Paper { screen, boil, .. } = &mut self.residual {
+            screen.advance(w.x, w.y);
+            if let Some(b) = boil {
+                b.other.advance(w.x, w.y);
+                b.theta += b.rate;
+                if b.theta >= std::f64::consts::FRAC_PI_2 {
+                    // The first screen's weight reached zero: the second
+                    // takes its place and a fresh one enters with weight
+                    // zero.
+                    b.theta -= std::f64::consts::FRAC_PI_2;
+                    b.epoch += 1;
+                    let fresh = PhaseScreen::from_seed(
+                        *screen.params(),
+                        (self.seed ^ SCREEN_STREAM).wrapping_add(b.epoch),
+                    );
+                    *screen = std::mem::replace(&mut b.other, fresh);
+                }
             }
         }
         self.stage.step(dt);
