@@ -83,6 +83,33 @@ pub fn measure_with(
         );
     }
 
+    // The Fourier model with exposure averaging as its default sets it, and
+    // with one sample a frame: their difference over the sub-steps is the
+    // cost of one.
+    for (key, step) in [
+        ("simulate_frame_fourier_ms", None),
+        ("simulate_frame_fourier_1_ms", Some(f64::INFINITY)),
+    ] {
+        if want(key) {
+            let mut s =
+                Scene::preset("fourier").ok_or_else(|| anyhow::anyhow!("no fourier preset"))?;
+            if let Some(st) = step {
+                s.turbulence.exposure_step = Some(st.min(s.frame_period));
+            }
+            let mut sim = Simulator::new(s, 1)?;
+            sim.set_refs(true);
+            out.insert(
+                key.into(),
+                median_ms(reps(300, scale), || {
+                    black_box(sim.step());
+                }),
+            );
+            if step.is_none() {
+                out.insert("fourier_substeps".into(), sim.substeps() as f64);
+            }
+        }
+    }
+
     let mut sim = Simulator::new(scene.clone(), 2)?;
     sim.set_refs(true);
     let frame = sim.step();

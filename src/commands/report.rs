@@ -8,9 +8,10 @@ use crate::core::acquire::AcquireConfig;
 use crate::core::closed_loop::{ClosedLoop, Script};
 use crate::core::contamination::{ContaminationSetup, contamination};
 use crate::core::frame::Point;
-use crate::core::sim::ao::{AoSetup, AoStats, ao_experiment};
+use crate::core::sim::ao::{AoSetup, AoStats, SETTLE_TIME, ao_experiment};
+use crate::core::sim::ao_residual::AoResidual;
 use crate::core::sim::optics::{PsfEngine, Pupil, remove_tilt};
-use crate::core::sim::scene::{Scene, Turbulence};
+use crate::core::sim::scene::{AoModel, Scene, Turbulence};
 use crate::core::sim::screen::{PhaseScreen, ScreenParams};
 use crate::core::telemetry::summarize;
 use crate::io::plot;
@@ -56,26 +57,39 @@ pub fn fig1_images(setup: &AoSetup, d_over_r0: f64, d_over_r0_ao: f64, seed: u64
     let peak = pupil.peak_fraction();
     let d = pupil.diameter;
     let mut engine = PsfEngine::new(pupil.clone());
-    let screen = PhaseScreen::from_seed(
-        ScreenParams {
-            n: setup.screen_size,
-            r0: d / d_over_r0,
-            l0: setup.l0_over_d * d,
-            subharmonics: setup.subharmonics,
-            highpass: 0.0,
-        },
-        seed,
-    );
+    let params = ScreenParams {
+        n: setup.screen_size,
+        r0: d / d_over_r0,
+        l0: setup.l0_over_d * d,
+        subharmonics: setup.subharmonics,
+        highpass: 0.0,
+    };
     let mut raw = Array2::<f32>::zeros((side, side));
-    let x0 = (setup.screen_size - side) as f64 / 2.0;
-    screen.sample_into(x0, x0, 1.0, &mut raw);
+    let mut fourier = None;
+    match setup.model {
+        AoModel::Paper => {
+            let screen = PhaseScreen::from_seed(params, seed);
+            let x0 = ((setup.screen_size - side) / 2) as f64;
+            screen.sample_into(x0, x0, 1.0, &mut raw);
+        }
+        AoModel::Fourier => {
+            let wind = (setup.wind.0 * d, setup.wind.1 * d);
+            let mut res = AoResidual::new(&setup.fourier, params, &pupil, wind, seed);
+            res.uncorrected_at(SETTLE_TIME, &mut raw);
+            let mut ph = Array2::<f32>::zeros((side, side));
+            res.phase_at(SETTLE_TIME, &mut ph);
+            fourier = Some(ph);
+        }
+    }
     let scale_on = (d_over_r0_ao / d_over_r0).powf(5.0 / 6.0) as f32;
     let c = (n / 2) as f64;
     let star = Point::new(c, c);
     // As in `ao_experiment`: scale, the AO's own tilt loop (AO on only),
     // then the fast tip/tilt on both.
-    let mut image = |scale: f32, ao_tilt_gain: f64| {
-        let mut ph = raw.mapv(|v| v * scale);
+    let mut image = |scale: f32, ao_tilt_gain: f64, corrected: Option<&Array2<f32>>| {
+        let mut ph = corrected
+            .cloned()
+            .unwrap_or_else(|| raw.mapv(|v| v * scale));
         if ao_tilt_gain > 0.0 {
             remove_tilt(&pupil, &mut ph, ao_tilt_gain);
         }
@@ -88,8 +102,11 @@ pub fn fig1_images(setup: &AoSetup, d_over_r0: f64, d_over_r0_ao: f64, seed: u64
         img.mapv_inplace(|v| (v as f64 / peak) as f32);
         (img, on_axis)
     };
-    let (off, off_on_axis) = image(1.0, 0.0);
-    let (on, on_on_axis) = image(scale_on, setup.ao_tilt_gain);
+    let (off, off_on_axis) = image(1.0, 0.0, None);
+    let (on, on_on_axis) = match &fourier {
+        Some(ph) => image(1.0, 0.0, Some(ph)),
+        None => image(scale_on, setup.ao_tilt_gain, None),
+    };
     // Show the central half.
     let (a, b) = (n / 4, n - n / 4);
     let crop = |img: &Array2<f32>| img.slice(ndarray::s![a..b, a..b]).to_owned();
@@ -121,16 +138,52 @@ pub fn run(a: &Args) -> anyhow::Result<()> {
     let mut md = String::new();
     writeln!(md, "# smfcouple report (seed {})\n", a.seed)?;
     let progress = Progress::new(
-        3,
-        "report [{bar:3}] {pos}/{len} figures · {msg} · {elapsed}",
+        2,
+        "report [{bar:2}] {pos}/{len} models · {msg} · {elapsed}",
         a.quiet,
     );
-    progress.set_message("Fig. 1: AO off and on");
 
-    // Fig. 1
+    for (k, model) in [AoModel::Paper, AoModel::Fourier].into_iter().enumerate() {
+        if k > 0 {
+            progress.inc(1);
+        }
+        let name = match model {
+            AoModel::Paper => "the paper's AO model (r0 → r0′)",
+            AoModel::Fourier => "the Fourier model of an AO loop",
+        };
+        writeln!(md, "# With {name}\n")?;
+        progress.set_message(format!("Fig. 1 with {name}"));
+        fig1(a, model, &mut md)?;
+        progress.set_message(format!("Fig. 5 with {name}"));
+        fig5(a, model, &mut md)?;
+        progress.set_message(format!("Fig. 7 with {name}"));
+        fig7(a, model, &mut md, &progress)?;
+    }
+    progress.finish();
+    let path = a.out.join("report.md");
+    std::fs::write(&path, md).with_context(|| format!("{}: cannot write", path.display()))?;
+    println!(
+        "wrote {} (figures 1, 5 and 7 with both AO models as PNG and SVG)",
+        path.display()
+    );
+    Ok(())
+}
+
+/// File-name suffix of a model's figures (none for the paper's).
+fn suffix(model: AoModel) -> &'static str {
+    match model {
+        AoModel::Paper => "",
+        AoModel::Fourier => "_fourier",
+    }
+}
+
+fn fig1(a: &Args, model: AoModel, md: &mut String) -> anyhow::Result<()> {
     let t = Turbulence::default();
     let ao = t.d_over_r0_ao.unwrap_or(t.d_over_r0);
-    let setup = AoSetup::default();
+    let setup = AoSetup {
+        model,
+        ..AoSetup::default()
+    };
     let rep = ao_experiment(&setup, t.d_over_r0, ao, FIG1_REALIZATIONS, a.seed);
     let img = fig1_images(&setup, t.d_over_r0, ao, a.seed);
     let off_title = fig1_title(
@@ -140,23 +193,36 @@ pub fn run(a: &Args) -> anyhow::Result<()> {
         FIG1_REALIZATIONS,
     );
     let on_title = fig1_title(
-        &format!("AO on, D/r0' = {ao}"),
+        &match model {
+            AoModel::Paper => format!("AO on, D/r0' = {ao}"),
+            AoModel::Fourier => format!("AO on, {} actuators", setup.fourier.actuators),
+        },
         img.on_on_axis,
         &rep.on,
         FIG1_REALIZATIONS,
     );
     for ext in ["png", "svg"] {
         plot::image_pair(
-            &a.out.join(format!("fig1_ao.{ext}")),
+            &a.out.join(format!("fig1_ao{}.{ext}", suffix(model))),
             (&img.off, &off_title),
             (&img.on, &on_title),
         )?;
     }
-    writeln!(
-        md,
-        "## Fig. 1: AO off and on (D/r0 = {}, D/r0' = {ao})\n",
-        t.d_over_r0
-    )?;
+    match model {
+        AoModel::Paper => writeln!(
+            md,
+            "## Fig. 1: AO off and on (D/r0 = {}, D/r0' = {ao})\n",
+            t.d_over_r0
+        )?,
+        AoModel::Fourier => {
+            let f = &setup.fourier;
+            writeln!(
+                md,
+                "## Fig. 1: AO off and on (D/r0 = {}; {} actuators, {} Hz, {} photons per subaperture)\n",
+                t.d_over_r0, f.actuators, f.wfs_rate, f.guide_photons
+            )?
+        }
+    }
     writeln!(
         md,
         "Over the diffraction-limited peak, {FIG1_REALIZATIONS} realizations:\n"
@@ -185,15 +251,22 @@ pub fn run(a: &Args) -> anyhow::Result<()> {
     )?;
     writeln!(md, "The paper: 0.029 (off) and 0.496 (on).\n")?;
 
-    // Fig. 5
-    progress.inc(1);
-    progress.set_message("Fig. 5: a closed-loop acquisition");
-    let scene = Scene::preset("single").context("the single preset")?;
+    Ok(())
+}
+
+fn fig5(a: &Args, model: AoModel, md: &mut String) -> anyhow::Result<()> {
+    let mut scene = Scene::preset("single").context("the single preset")?;
+    scene.turbulence.ao_model = model;
     let mut cl = ClosedLoop::new(scene, a.seed, AcquireConfig::default(), Script::default())?;
     let rows = cl.run(200);
     let s = summarize(&rows, 0);
     for ext in ["png", "svg"] {
-        plot::acquisition(&a.out.join(format!("fig5_acquisition.{ext}")), &rows, 9.0)?;
+        plot::acquisition(
+            &a.out
+                .join(format!("fig5_acquisition{}.{ext}", suffix(model))),
+            &rows,
+            9.0,
+        )?;
     }
     writeln!(
         md,
@@ -235,12 +308,14 @@ pub fn run(a: &Args) -> anyhow::Result<()> {
         "The paper: 3.9 MFD down to about 0.11 MFD, smoothed R near 0.6–0.8.\n"
     )?;
 
-    // Fig. 7
-    progress.inc(1);
-    progress.set_message("Fig. 7: binary contamination");
+    Ok(())
+}
+
+fn fig7(a: &Args, model: AoModel, md: &mut String, progress: &Progress) -> anyhow::Result<()> {
     let seps: Vec<f64> = (2..=20).map(|k| 0.5 * k as f64).collect();
     let setup = ContaminationSetup {
         seed: a.seed,
+        model,
         ..ContaminationSetup::default()
     };
     let pts = contamination(&setup, &seps, |done, total| {
@@ -248,9 +323,13 @@ pub fn run(a: &Args) -> anyhow::Result<()> {
             "Fig. 7: binary contamination, realization {done} of {total}"
         ))
     })?;
-    progress.finish();
     for ext in ["png", "svg"] {
-        plot::contamination(&a.out.join(format!("fig7_contamination.{ext}")), &pts, 1.0)?;
+        plot::contamination(
+            &a.out
+                .join(format!("fig7_contamination{}.{ext}", suffix(model))),
+            &pts,
+            1.0,
+        )?;
     }
     writeln!(
         md,
@@ -265,12 +344,6 @@ pub fn run(a: &Args) -> anyhow::Result<()> {
             p.separation_mfd, p.mean, p.std
         )?;
     }
-    writeln!(md, "\nThe paper: about 1e-3 near 5 MFD.")?;
-    let path = a.out.join("report.md");
-    std::fs::write(&path, md).with_context(|| format!("{}: cannot write", path.display()))?;
-    println!(
-        "wrote {} (figures 1, 5 and 7 as PNG and SVG)",
-        path.display()
-    );
+    writeln!(md, "\nThe paper: about 1e-3 near 5 MFD.\n")?;
     Ok(())
 }

@@ -255,8 +255,10 @@ pub struct TipTiltState {
     lines: Vec<Line>,
     /// Next loop step.
     k: u64,
-    /// Command (x, y), rad per pupil pixel.
+    /// Command (x, y) acting now, rad per pupil pixel.
     c: (f64, f64),
+    /// Command acting from the next step on.
+    next: (f64, f64),
     /// Residuals of the last steps, newest last.
     hist: VecDeque<(f64, f64)>,
 }
@@ -282,6 +284,8 @@ impl TipTiltState {
         };
         while self.k as f64 / rate <= t {
             let tk = self.k as f64 / rate;
+            // The command computed at the last step acts from this one on.
+            self.c = self.next;
             let u = input(self, tk);
             self.hist.push_back((u.0 - self.c.0, u.1 - self.c.1));
             if self.hist.len() > 16 {
@@ -298,8 +302,10 @@ impl TipTiltState {
                 let w = pos - i0 as f64;
                 let (a, b) = (self.hist[i0], self.hist[i1]);
                 let r = (a.0 * (1.0 - w) + b.0 * w, a.1 * (1.0 - w) + b.1 * w);
-                self.c.0 += self.lp.gain * r.0;
-                self.c.1 += self.lp.gain * r.1;
+                self.next.0 = self.c.0 + self.lp.gain * r.0;
+                self.next.1 = self.c.1 + self.lp.gain * r.1;
+            } else {
+                self.next = self.c;
             }
             self.k += 1;
         }
@@ -463,6 +469,7 @@ impl AoResidual {
                     lines,
                     k: 0,
                     c: (0.0, 0.0),
+                    next: (0.0, 0.0),
                     hist: VecDeque::new(),
                 },
                 map,
@@ -602,5 +609,48 @@ mod tests {
         // The atmosphere's tilt varies at ~v/D (1 Hz); a loop with a
         // bandwidth of tens of Hz leaves well under 1% of its variance.
         assert!(s_out < 0.01 * s_in, "{s_out} vs {s_in}");
+    }
+
+    #[test]
+    fn a_vibration_line_is_left_as_the_loop_rejects_it() {
+        // With no atmosphere, a line at ν leaves an rms of amplitude ×
+        // |E(ν)|: below the bandwidth it is mostly removed, above it
+        // passes (and is amplified near the crossing).
+        let d = 40.6;
+        for (nu, amp) in [(5.0, 0.2), (60.0, 0.1), (200.0, 0.1)] {
+            let lp = Integrator {
+                rate: 500.0,
+                gain: 0.4,
+                delay: 2.0,
+            };
+            let mut tt = TipTiltState {
+                lp,
+                lines: vec![Line {
+                    omega: 2.0 * PI * nu,
+                    peak: amp * std::f64::consts::SQRT_2 * 2.0 * PI / d,
+                    dir: (1.0, 0.0),
+                    phase: 0.3,
+                }],
+                k: 0,
+                c: (0.0, 0.0),
+                next: (0.0, 0.0),
+                hist: VecDeque::new(),
+            };
+            let (mut s2, mut k) = (0.0, 0.0);
+            for i in 0..20_000 {
+                let t = i as f64 / 500.0;
+                let r = tt.residual(t, |_| (0.0, 0.0));
+                if t > 2.0 {
+                    s2 += r.0 * r.0;
+                    k += 1.0;
+                }
+            }
+            let rms = (s2 / k).sqrt() * d / (2.0 * PI);
+            let want = amp * lp.rejection2(nu).sqrt();
+            assert!(
+                (rms / want - 1.0).abs() < 0.05,
+                "{nu} Hz: {rms} λ/D vs {want}"
+            );
+        }
     }
 }
