@@ -5,6 +5,7 @@ pub mod ao_residual;
 pub mod detector;
 pub mod fourier_ao;
 pub mod optics;
+pub mod refraction;
 pub mod scene;
 pub mod scene_doc;
 pub mod screen;

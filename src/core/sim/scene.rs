@@ -7,6 +7,7 @@
 
 use super::detector::DetectorParams;
 use super::fourier_ao::{FourierAo, Integrator};
+use super::refraction::Bands;
 use super::stage::StageParams;
 use crate::core::frame::Point;
 use serde::{Deserialize, Serialize};
@@ -259,6 +260,9 @@ pub struct Scene {
     pub tip_tilt: Option<TipTilt>,
     /// Field rotation of the asterism relative to the sky, degrees/second.
     pub field_rotation: f64,
+    /// The camera's and the science fiber's bands when they differ, with
+    /// the differential refraction between them; absent: one band.
+    pub bands: Option<Bands>,
 }
 
 impl Default for Scene {
@@ -283,6 +287,7 @@ impl Default for Scene {
             drift: Point::new(0.0, 0.0),
             tip_tilt: None,
             field_rotation: 0.0,
+            bands: None,
         }
     }
 }
@@ -381,6 +386,78 @@ fn validate_fourier(f: &FourierAo, diameter: f64) -> Result<(), SceneError> {
                         "expected frequency > 0 Hz, amplitude ≥ 0 λ/D, a finite angle; got {} Hz, {} λ/D, {}°",
                         v.frequency, v.amplitude, v.angle
                     ),
+                ));
+            }
+        }
+    }
+    Ok(())
+}
+
+fn validate_bands(b: &Bands, sampling: f64, size: usize) -> Result<(), SceneError> {
+    for (k, v) in [("camera", b.camera), ("science", b.science)] {
+        if !(v.is_finite() && (0.3..=25.0).contains(&v)) {
+            return Err(invalid(
+                &format!("bands.{k}"),
+                format!("expected a wavelength from 0.3 to 25 µm, got {v}"),
+            ));
+        }
+    }
+    let s = sampling * b.science / b.camera;
+    if s < 2.0 || (size as f64 / s) < 4.0 {
+        return Err(invalid(
+            "bands.science",
+            format!(
+                "puts λ/D at {s:.2} px in the science band: it must be at least 2 px (Nyquist) with a pupil of at least 4 px"
+            ),
+        ));
+    }
+    if !(b.telescope_diameter.is_finite() && b.telescope_diameter > 0.0) {
+        return Err(invalid(
+            "bands.telescope_diameter",
+            format!(
+                "must be a positive diameter in m, got {}",
+                b.telescope_diameter
+            ),
+        ));
+    }
+    if let Some(r) = &b.refraction {
+        let checks = [
+            (
+                "zenith_angle",
+                (0.0..80.0).contains(&r.zenith_angle),
+                "degrees from 0 to 80",
+            ),
+            (
+                "zenith_rate",
+                r.zenith_rate.is_finite(),
+                "a finite rate in degrees per second",
+            ),
+            (
+                "direction",
+                r.direction.is_finite(),
+                "a finite angle in degrees",
+            ),
+            (
+                "pressure",
+                r.pressure.is_finite() && r.pressure > 0.0,
+                "a positive pressure in hPa",
+            ),
+            (
+                "temperature",
+                (-80.0..60.0).contains(&r.temperature),
+                "a temperature from −80 to 60 °C",
+            ),
+            (
+                "adc_residual",
+                (0.0..=1.0).contains(&r.adc_residual),
+                "a fraction from 0 to 1",
+            ),
+        ];
+        for (k, ok, what) in checks {
+            if !ok {
+                return Err(invalid(
+                    &format!("bands.refraction.{k}"),
+                    format!("expected {what}"),
                 ));
             }
         }
@@ -598,6 +675,9 @@ impl Scene {
         if t.ao_model == AoModel::Fourier {
             validate_fourier(&t.fourier, self.pupil_diameter())?;
         }
+        if let Some(b) = &self.bands {
+            validate_bands(b, self.sampling, self.size)?;
+        }
         if !t.screen_size.is_power_of_two()
             || (t.screen_size as f64) < self.pupil_diameter() + 2.0
             || t.screen_size > MAX_SCREEN_SIZE
@@ -786,6 +866,40 @@ impl Scene {
             "fast tip/tilt gain (0 = off)",
         );
         r("ROTRATE", self.field_rotation, "field rotation [deg/s]");
+        if let Some(step) = t.effective_exposure_step() {
+            r("EXPSTEP", step, "exposure averaging sub-step [s]");
+        }
+        if t.ao_model == AoModel::Fourier {
+            let f = &t.fourier;
+            r("AOACT", f.actuators, "Fourier AO: actuators across D");
+            r("WFSRATE", f.wfs_rate, "Fourier AO: WFS rate [Hz]");
+            r("AOGAIN", f.loop_gain, "Fourier AO: loop gain");
+            r(
+                "AODELAY",
+                f.loop_delay,
+                "Fourier AO: loop delay [WFS frames]",
+            );
+            r(
+                "GSPHOT",
+                f.guide_photons.min(1e30),
+                "Fourier AO: photons/subap/frame",
+            );
+        }
+        if let Some(b) = &self.bands {
+            r("LAMCAM", b.camera, "camera band centre [um]");
+            r("LAMSCI", b.science, "science band centre [um]");
+            r("TELDIAM", b.telescope_diameter, "telescope diameter [m]");
+            if let Some(rf) = &b.refraction {
+                r("ZENITH0", rf.zenith_angle, "zenith angle at t=0 [deg]");
+                r("ZENRATE", rf.zenith_rate, "zenith angle rate [deg/s]");
+                r("ADCRESID", rf.adc_residual, "refraction left by the ADC");
+            }
+        }
+        k.push((
+            "AOMODEL".into(),
+            KeyValue::Text(t.ao_model.name().into()),
+            "AO residual model (paper, fourier)".into(),
+        ));
         k.insert(
             0,
             (

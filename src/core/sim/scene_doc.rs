@@ -249,6 +249,38 @@ const LAYOUT: &[Doc] = &[
         "A fast tip/tilt mirror on the star (paper §2); absent: off.",
     ),
     key("gain", "Fraction of the screen's tilt removed (0..1)."),
+    opt_section(
+        "bands",
+        "The camera's and the science fiber's bands when they differ; absent: one band.",
+    ),
+    key(
+        "camera",
+        "Centre of the acquisition camera's band, µm (the band of sampling and D/r0).",
+    ),
+    key(
+        "science",
+        "Centre of the science fiber's band, µm (the band of the MFD and of η, R).",
+    ),
+    key(
+        "telescope_diameter",
+        "Telescope diameter, m (with the camera band, the pixel scale).",
+    ),
+    opt_section(
+        "bands.refraction",
+        "Differential refraction between the bands; absent: none.",
+    ),
+    key("zenith_angle", "Zenith angle at the start, degrees."),
+    key("zenith_rate", "Its rate of change, degrees per second."),
+    key(
+        "direction",
+        "Direction of the zenith on the image, degrees from +x towards +y.",
+    ),
+    key("pressure", "Air pressure, hPa."),
+    key("temperature", "Air temperature, °C."),
+    key(
+        "adc_residual",
+        "Fraction of the refraction an atmospheric dispersion corrector leaves (1: none).",
+    ),
 ];
 
 /// A TOML value on one line: points as inline tables `{ x = …, y = … }`.
@@ -341,6 +373,8 @@ fn absent_default(d: &Doc, out: &str) -> String {
     let defaults = match section {
         "companion" => toml::Value::try_from(super::scene::Companion::default()).ok(),
         "tip_tilt" => toml::Value::try_from(super::scene::TipTilt::default()).ok(),
+        "bands" => toml::Value::try_from(super::refraction::Bands::default()).ok(),
+        "bands.refraction" => toml::Value::try_from(super::refraction::Refraction::default()).ok(),
         "turbulence.fourier.tip_tilt" => {
             toml::Value::try_from(super::fourier_ao::TipTiltLoop::default()).ok()
         }
@@ -399,6 +433,10 @@ mod tests {
         full.turbulence.fourier_actuators = Some(40.0);
         full.turbulence.boiling_time = Some(0.5);
         full.turbulence.exposure_step = Some(0.01);
+        full.bands = Some(crate::core::sim::refraction::Bands {
+            refraction: Some(Default::default()),
+            ..Default::default()
+        });
         let mut fields = Vec::new();
         leaves(&toml::Value::try_from(&full).unwrap(), "", &mut fields);
         let mut docs = documented();
@@ -441,5 +479,7 @@ mod tests {
         assert_eq!(scene.turbulence.fourier_actuators, Some(40.0));
         assert_eq!(scene.turbulence.boiling_time, Some(0.5));
         assert_eq!(scene.turbulence.exposure_step, Some(0.0125));
+        let bands = scene.bands.expect("bands switched on");
+        assert_eq!(bands.refraction, Some(Default::default()));
     }
 }

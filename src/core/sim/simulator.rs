@@ -12,6 +12,7 @@
 use super::ao_residual::AoResidual;
 use super::detector::Detector;
 use super::optics::{PsfEngine, Pupil, remove_tilt};
+use super::refraction::Bands;
 use super::scene::{AoModel, MAX_SUBSTEPS, Scene, SceneError, date_obs};
 use super::screen::{PhaseScreen, ScreenParams};
 use super::stage::StageModel;
@@ -173,6 +174,52 @@ struct SubRender {
     scratch: Array2<Complex32>,
 }
 
+/// The science band when it differs from the camera's: its own pupil
+/// sampling (λ/D ∝ λ), the phase times λ_c/λ_s, and the refraction offset.
+struct ScienceBand {
+    bands: Bands,
+    engine: PsfEngine,
+    /// Camera-pupil pixels per science-pupil pixel.
+    stretch: f64,
+    ratio: f32,
+    phase: Array2<f32>,
+}
+
+impl ScienceBand {
+    fn new(scene: &Scene, bands: &Bands) -> Self {
+        let s = scene.sampling * bands.science / bands.camera;
+        let pupil = Pupil::new(scene.size, s, scene.obstruction);
+        let side = pupil.side();
+        Self {
+            bands: bands.clone(),
+            stretch: bands.science / bands.camera,
+            ratio: (bands.camera / bands.science) as f32,
+            engine: PsfEngine::new(pupil),
+            phase: Array2::zeros((side, side)),
+        }
+    }
+
+    /// The camera-band pupil phase `cam` (box of `camera`) on the science
+    /// pupil, bilinear, in radians of the science band.
+    fn resample(&mut self, camera: &Pupil, cam: &Array2<f32>) {
+        let side = cam.nrows() as f64;
+        let c = camera.centre() - camera.box0 as f64;
+        let (ratio, stretch) = (self.ratio, self.stretch);
+        let pupil = self.engine.pupil().clone();
+        for ((j, i), p) in self.phase.indexed_iter_mut() {
+            let (u, v) = pupil.coords(i, j);
+            let x = (u * stretch + c).clamp(0.0, side - 1.0);
+            let y = (v * stretch + c).clamp(0.0, side - 1.0);
+            let (x0, y0) = (x.floor() as usize, y.floor() as usize);
+            let (x1, y1) = ((x0 + 1).min(cam.ncols() - 1), (y0 + 1).min(cam.nrows() - 1));
+            let (tx, ty) = ((x - x0 as f64) as f32, (y - y0 as f64) as f32);
+            let a = cam[[y0, x0]] * (1.0 - tx) + cam[[y0, x1]] * tx;
+            let b = cam[[y1, x0]] * (1.0 - tx) + cam[[y1, x1]] * tx;
+            *p = (a * (1.0 - ty) + b * ty) * ratio;
+        }
+    }
+}
+
 /// The AO residual the star sees (scene `turbulence.ao_model`).
 enum Residual {
     /// The paper's model: the atmosphere's screen scaled to D/r0′, part of
@@ -201,6 +248,7 @@ pub struct Simulator {
     phases: Vec<Array2<f32>>,
     /// The render groups of exposure averaging.
     groups: Vec<Mutex<SubRender>>,
+    science: Option<Box<ScienceBand>>,
     refs: RefSpots,
     detector: Detector,
     noise: ChaCha8Rng,
@@ -292,6 +340,10 @@ impl Simulator {
             substeps,
             phases: Vec::new(),
             groups: Vec::new(),
+            science: scene
+                .bands
+                .as_ref()
+                .map(|b| Box::new(ScienceBand::new(&scene, b))),
             detector,
             noise: ChaCha8Rng::seed_from_u64(seed ^ NOISE_STREAM),
             stage,
@@ -491,6 +543,9 @@ impl Simulator {
         } else {
             self.render_substeps(&mut fields, &mut image, &on_chip);
         }
+        if self.science.is_some() {
+            self.render_science(&mut fields, &on_chip);
+        }
         if self.refs_on {
             let spots = self.reference_positions();
             self.refs.place(spots);
@@ -515,6 +570,33 @@ impl Simulator {
             meta,
             image,
             fields,
+        }
+    }
+
+    /// The star fields in the science band (the coupling figures' band):
+    /// the middle sub-step's phase on the science pupil, each star where
+    /// refraction puts it in that band at mid-exposure.
+    fn render_science(&mut self, fields: &mut [StarField], on_chip: &dyn Fn(Point) -> bool) {
+        let Some(sci) = self.science.as_mut() else {
+            return;
+        };
+        let ns = self.substeps;
+        let cam = if ns == 1 {
+            &self.phase
+        } else {
+            &self.phases[ns / 2]
+        };
+        sci.resample(self.engine.pupil(), cam);
+        let t_mid = self.t + (ns / 2) as f64 / ns as f64 * self.scene.frame_period;
+        let offset = sci.bands.offset(self.scene.sampling, t_mid);
+        for f in fields.iter_mut() {
+            f.position = f.position + offset;
+            if on_chip(f.position) {
+                sci.engine
+                    .render(sci.phase.view(), f.position, f.flux, &mut f.field, None);
+            } else {
+                f.field.fill(Complex32::new(0.0, 0.0));
+            }
         }
     }
 
