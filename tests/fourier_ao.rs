@@ -11,7 +11,7 @@ use rustfft::FftPlanner;
 use smfcouple::core::frame::Point;
 use smfcouple::core::sim::ao::{AoSetup, SETTLE_TIME, ao_experiment};
 use smfcouple::core::sim::ao_residual::{AoResidual, InsideScreen};
-use smfcouple::core::sim::fourier_ao::{FourierAo, ResidualPsd};
+use smfcouple::core::sim::fourier_ao::{FourierAo, ResidualPsd, TipTiltLoop};
 use smfcouple::core::sim::optics::{PsfEngine, Pupil};
 use smfcouple::core::sim::scene::AoModel;
 use smfcouple::core::sim::screen::{PhaseScreen, ScreenParams, von_karman_psd};
@@ -280,7 +280,10 @@ fn the_limits_are_the_atmosphere_and_the_diffraction_limit() {
     // No actuators and no tip/tilt loop: the uncorrected screen itself.
     let none = FourierAo {
         actuators: 0.0,
-        tip_tilt: None,
+        tip_tilt: TipTiltLoop {
+            enabled: false,
+            ..TipTiltLoop::default()
+        },
         ..FourierAo::default()
     };
     let mut r = AoResidual::new(&none, atmosphere(11.0, 256, true), &p, WIND, 3);
@@ -427,7 +430,7 @@ fn the_closed_loop_holds_behind_the_fourier_model() {
         ("default", |_| {}, 0.98),
         (
             "no tip/tilt loop",
-            |s| s.turbulence.fourier.tip_tilt = None,
+            |s| s.turbulence.fourier.tip_tilt.enabled = false,
             0.8,
         ),
         (
@@ -448,4 +451,22 @@ fn the_closed_loop_holds_behind_the_fourier_model() {
             assert!((0.3..0.5).contains(&eta), "{name}, seed {seed}: η {eta}");
         }
     }
+}
+
+#[test]
+fn the_defaults_give_the_papers_strehl() {
+    // The README's figure: a mean on-axis intensity of 0.50 at D/r0 = 11,
+    // the paper's Fig. 1, against the paper model's own.
+    let fourier = AoSetup {
+        model: AoModel::Fourier,
+        ..AoSetup::default()
+    };
+    let f = ao_experiment(&fourier, 11.0, f64::NAN, 20, 1);
+    let p = ao_experiment(&AoSetup::default(), 11.0, 2.0, 20, 1);
+    eprintln!("on-axis: Fourier {:?}, paper {:?}", f.on, p.on);
+    assert!((f.on.on_axis_mean - 0.50).abs() < 0.03, "{:?}", f.on);
+    assert!((p.on.on_axis_mean - 0.50).abs() < 0.03, "{:?}", p.on);
+    // The Fourier model's image barely moves: its maximum is on the axis.
+    assert!(f.on.image_max_mean / f.on.on_axis_mean < 1.01);
+    assert!(p.on.image_max_mean / p.on.on_axis_mean > 1.2);
 }

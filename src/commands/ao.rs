@@ -59,9 +59,7 @@ fn fourier(a: &Args) -> FourierAo {
     }
     if let Some(r) = a.wfs_rate {
         f.wfs_rate = r;
-        if let Some(tt) = &mut f.tip_tilt {
-            tt.rate = r;
-        }
+        f.tip_tilt.rate = r;
     }
     if let Some(p) = a.guide_photons {
         f.guide_photons = p;

@@ -422,7 +422,7 @@ impl AoResidual {
         let mut rng = ChaCha8Rng::seed_from_u64(seed ^ INSIDE_STREAM);
         let m = pupil.side().next_power_of_two();
         let inside = InsideScreen::new(&psd, m, atm.subharmonics, &mut rng);
-        let tt = ao.tip_tilt.as_ref().map(|l| {
+        let tt = Some(&ao.tip_tilt).filter(|l| l.enabled).map(|l| {
             let side = pupil.side();
             let (mut suu, mut svv) = (0.0, 0.0);
             for j in 0..side {
@@ -591,10 +591,10 @@ mod tests {
     #[test]
     fn tip_tilt_loop_rejects_slow_tilt_and_passes_fast_vibration() {
         let (mut ao, atm, pupil) = setup();
-        ao.tip_tilt = Some(TipTiltLoop {
+        ao.tip_tilt = TipTiltLoop {
             vibrations: vec![],
             ..TipTiltLoop::default()
-        });
+        };
         let mut r = AoResidual::new(&ao, atm, &pupil, (40.0, 26.0), 9);
         let (tt, map) = r.tt.as_mut().unwrap();
         let (mut s_in, mut s_out) = (0.0, 0.0);

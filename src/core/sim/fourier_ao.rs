@@ -48,9 +48,8 @@ pub struct FourierAo {
     pub wfs_pixels: f64,
     /// Include the WFS aliasing.
     pub aliasing: bool,
-    /// The tip/tilt loop that sets the residual image motion; absent: the
-    /// high-order residual's own tilt.
-    pub tip_tilt: Option<TipTiltLoop>,
+    /// The tip/tilt loop that sets the residual image motion.
+    pub tip_tilt: TipTiltLoop,
 }
 
 impl Default for FourierAo {
@@ -64,7 +63,7 @@ impl Default for FourierAo {
             wfs_read_noise: 0.5,
             wfs_pixels: 16.0,
             aliasing: true,
-            tip_tilt: Some(TipTiltLoop::default()),
+            tip_tilt: TipTiltLoop::default(),
         }
     }
 }
@@ -82,6 +81,9 @@ pub const DEFAULT_GUIDE_PHOTONS: f64 = 3.5;
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct TipTiltLoop {
+    /// Whether it runs; off, the image moves with the high-order
+    /// residual's own tilt.
+    pub enabled: bool,
     /// Loop rate, Hz.
     pub rate: f64,
     /// Integrator gain.
@@ -95,6 +97,7 @@ pub struct TipTiltLoop {
 impl Default for TipTiltLoop {
     fn default() -> Self {
         Self {
+            enabled: true,
             rate: 500.0,
             gain: 0.4,
             delay: 2.0,

@@ -357,7 +357,8 @@ fn validate_fourier(f: &FourierAo, diameter: f64) -> Result<(), SceneError> {
         },
         0.0,
     )?;
-    if let Some(tt) = &f.tip_tilt {
+    if f.tip_tilt.enabled {
+        let tt = &f.tip_tilt;
         if !(tt.rate.is_finite() && tt.rate > 0.0) {
             return Err(invalid(
                 "turbulence.fourier.tip_tilt.rate",

@@ -154,9 +154,13 @@ const LAYOUT: &[Doc] = &[
         "WFS pixels per subaperture used in the centroid.",
     ),
     key("aliasing", "Include the WFS aliasing."),
-    opt_section(
+    section(
         "turbulence.fourier.tip_tilt",
-        "The tip/tilt loop that sets the image motion; absent: the high-order residual's own tilt.",
+        "The tip/tilt loop that sets the image motion.",
+    ),
+    key(
+        "enabled",
+        "Whether it runs; false: the image moves with the high-order residual's own tilt.",
     ),
     key("rate", "Loop rate, Hz."),
     key("gain", "Integrator gain."),
@@ -375,9 +379,6 @@ fn absent_default(d: &Doc, out: &str) -> String {
         "tip_tilt" => toml::Value::try_from(super::scene::TipTilt::default()).ok(),
         "bands" => toml::Value::try_from(super::refraction::Bands::default()).ok(),
         "bands.refraction" => toml::Value::try_from(super::refraction::Refraction::default()).ok(),
-        "turbulence.fourier.tip_tilt" => {
-            toml::Value::try_from(super::fourier_ao::TipTiltLoop::default()).ok()
-        }
         _ => None,
     };
     defaults
