@@ -413,13 +413,22 @@ fn fast_cameras_search_the_full_frame_at_the_candidate_interval() {
 #[test]
 fn bad_settings_are_refused_with_the_field_named() {
     let cfg = AcquireConfig {
-        centroid_alpha: 1.5,
+        centroid_time: -0.2,
         ..AcquireConfig::default()
     };
     let e = Acquisition::new(cfg).unwrap_err().to_string();
     assert_eq!(
         e,
-        "acquisition setting 'centroid_alpha' is 1.5: a weight in (0, 1]"
+        "acquisition setting 'centroid_time' is -0.2: a positive time in seconds"
+    );
+    let cfg = AcquireConfig {
+        lost_time: f64::NAN,
+        ..AcquireConfig::default()
+    };
+    let e = Acquisition::new(cfg).unwrap_err().to_string();
+    assert_eq!(
+        e,
+        "acquisition setting 'lost_time' is NaN: a positive time in seconds"
     );
     let mut cfg = AcquireConfig::default();
     cfg.detect.num_sigma = 0;
@@ -438,4 +447,51 @@ fn same_seed_same_telemetry() {
         a.iter().map(TelemetryRow::csv).collect::<Vec<_>>(),
         b.iter().map(TelemetryRow::csv).collect::<Vec<_>>()
     );
+}
+
+/// (time of identification, time of the lock, mean R over the last second)
+/// of the default acquisition with frames of `period` seconds, the scripted
+/// operator acting at the same times (0.5 s, 1.5 s).
+fn timed_run(period: f64) -> (f64, f64, f64) {
+    let mut scene = Scene::preset("single").unwrap();
+    scene.set_frame_period(period);
+    let per_s = (1.0 / period).round() as u64;
+    let script = Script {
+        select_at: per_s / 2,
+        confirm_at: per_s * 3 / 2,
+        ..Script::default()
+    };
+    let cfg = AcquireConfig {
+        frame_period: period,
+        ..AcquireConfig::default()
+    };
+    let mut cl = ClosedLoop::new(scene, 1, cfg, script).unwrap();
+    let rows = cl.run((8.0 / period).round() as usize);
+    let ident = rows.iter().find(|r| r.fiber_x.is_finite()).unwrap().t;
+    let lock = rows.iter().find(|r| r.state == "holding").unwrap().t;
+    let last = &rows[rows.len() - per_s as usize..];
+    assert!(
+        last.iter().all(|r| r.state == "holding"),
+        "{period} s frames"
+    );
+    let r = last.iter().map(|r| r.r).sum::<f64>() / last.len() as f64;
+    (ident, lock, r)
+}
+
+#[test]
+fn the_sequence_keeps_its_times_at_ten_times_the_frame_rate() {
+    // Filters and timeouts are set in seconds: at 200 Hz the references are
+    // averaged over the same 0.2 s and identified when they are at 20 Hz
+    // (with per-frame counts it would be 0.2 s sooner). The loop itself is
+    // faster at 200 Hz (its lag is a frame): holding comes no later.
+    let (i20, l20, r20) = timed_run(0.05);
+    let (i200, l200, r200) = timed_run(0.005);
+    println!("20 Hz: identified {i20:.3} s, holding {l20:.3} s, R {r20:.3}");
+    println!("200 Hz: identified {i200:.3} s, holding {l200:.3} s, R {r200:.3}");
+    assert!(
+        (i200 - i20).abs() < 0.06,
+        "identified at {i20} and {i200} s"
+    );
+    assert!(l200 < l20 + 0.1, "holding from {l20} and {l200} s");
+    assert!(r200 > 0.9 && r20 > 0.9, "R {r20} and {r200}");
 }

@@ -426,7 +426,7 @@ fn the_closed_loop_holds_behind_the_fourier_model() {
     // Without the tip/tilt loop the WFS noise in the tilt moves the image
     // (R ≈ 0.9); with it the image is nearly still (R ≈ 1).
     type Edit = fn(&mut smfcouple::core::sim::scene::Scene);
-    let variants: [(&str, Edit, f64); 3] = [
+    let variants: [(&str, Edit, f64); 4] = [
         ("default", |_| {}, 0.98),
         (
             "no tip/tilt loop",
@@ -436,6 +436,11 @@ fn the_closed_loop_holds_behind_the_fourier_model() {
         (
             "one sample a frame",
             |s| s.turbulence.exposure_step = Some(1.0),
+            0.98,
+        ),
+        (
+            "fast tip/tilt mirror",
+            |s| s.tip_tilt = Some(smfcouple::core::sim::scene::TipTilt { gain: 1.0 }),
             0.98,
         ),
     ];

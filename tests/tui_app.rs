@@ -1245,7 +1245,7 @@ fn every_state_shows_its_next_step() {
     );
     r.step_until(50, |p| *p == Phase::Aligning);
     assert!(
-        footer(&mut r).starts_with(" waiting for the fiber within 1.0 px of the star for 5 frames")
+        footer(&mut r).starts_with(" waiting for the fiber within 1.0 px of the star for 0.25 s")
     );
     r.step_until(400, |p| *p == Phase::Holding);
     assert!(!footer(&mut r).contains("waiting"), "{}", footer(&mut r));

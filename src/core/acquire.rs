@@ -97,22 +97,26 @@ pub struct AcquireConfig {
     pub threshold_step: f64,
     /// Step of the minimum and maximum σ per key press, pixels.
     pub sigma_step: f64,
-    /// Weight of the newest centroid in the exponential filter (0..1] while
-    /// the operator selects and the references are identified: a stable
-    /// position, averaged over the tilt jitter.
-    pub centroid_alpha: f64,
-    /// The same weight once the loop is closed: a lighter filter lets the
-    /// stage follow the slow image wander it is able to correct.
-    pub loop_alpha: f64,
+    /// Time constant of the exponential centroid filter while the operator
+    /// selects and the references are identified, seconds: a stable
+    /// position, averaged over the tilt jitter. A frame of length dt weighs
+    /// 1 − e^(−dt/τ) (0.2 for 50 ms frames with the default 0.224 s), so
+    /// the filter averages the same time at any frame rate.
+    pub centroid_time: f64,
+    /// The same once the loop is closed, seconds (0.072 s: a weight of 0.5
+    /// per 50 ms frame): a lighter filter lets the stage follow the slow
+    /// image wander it is able to correct.
+    pub loop_time: f64,
     /// Largest frame-to-frame jump of the target, pixels.
     pub target_window: f64,
     /// Smallest radius of the target's centroid aperture, pixels.
     pub min_aperture: f64,
-    /// Frames averaged before and after switching the references on.
-    pub ref_frames: usize,
-    /// Frames skipped after the switch when frames do not say whether the
-    /// references are lit.
-    pub ref_settle_frames: usize,
+    /// Time averaged before and after switching the references on,
+    /// seconds (whole frames, at least one).
+    pub ref_time: f64,
+    /// Time skipped after the switch when frames do not say whether the
+    /// references are lit, seconds (whole frames, at least one).
+    pub ref_settle_time: f64,
     /// How many times identification is retried before the run fails.
     pub identify_retries: usize,
     /// Identification (difference-image detection, triplet cost, and the
@@ -124,15 +128,16 @@ pub struct AcquireConfig {
     pub track: TrackParams,
     /// Half-size of the window in which tracked objects are re-measured.
     pub track_window: usize,
-    /// Frames in a row carried by prediction alone before the references
-    /// count as lost.
-    pub max_predicted_frames: usize,
+    /// Time carried by prediction alone before the references count as
+    /// lost, seconds.
+    pub max_predicted_time: f64,
     /// Separation under which the fiber counts as on the star, pixels.
     pub lock_radius: f64,
-    /// Frames in a row under `lock_radius` to declare holding.
-    pub lock_frames: usize,
-    /// Frames without the target (stage stopped) before the run fails.
-    pub lost_frames: usize,
+    /// Time in a row under `lock_radius` to declare holding, seconds.
+    pub lock_time: f64,
+    /// Time without the target or the references (stage stopped) before
+    /// the run fails, seconds.
+    pub lost_time: f64,
     pub target_point: TargetPoint,
     /// Mode-field diameter, pixels (for the matched target point and MFD
     /// units).
@@ -165,22 +170,23 @@ impl Default for AcquireConfig {
             hot_pixels: HotPixelParams::default(),
             threshold_step: 1.25,
             sigma_step: 0.25,
-            centroid_alpha: 0.2,
-            loop_alpha: 0.5,
+            // The weights 0.2 and 0.5 of a 50 ms frame as time constants.
+            centroid_time: -0.05 / 0.8f64.ln(),
+            loop_time: -0.05 / 0.5f64.ln(),
             target_window: 8.0,
             min_aperture: 6.0,
-            ref_frames: 4,
-            ref_settle_frames: 1,
+            ref_time: 0.2,
+            ref_settle_time: 0.05,
             identify_retries: 2,
             identify: IdentifyParams::default(),
             auto_align: true,
             pi: PiParams::default(),
             track: TrackParams::default(),
             track_window: 7,
-            max_predicted_frames: 20,
+            max_predicted_time: 1.0,
             lock_radius: 1.0,
-            lock_frames: 5,
-            lost_frames: 40,
+            lock_time: 0.25,
+            lost_time: 2.0,
             target_point: TargetPoint::Centroid,
             mfd: 9.0,
             frame_period: 0.05,
@@ -374,6 +380,9 @@ pub struct Acquisition {
     before: Vec<Image>,
     after: Vec<Image>,
     settle_left: usize,
+    /// The frame period the frame counts are made of: the frames' own
+    /// spacing, else `frame_period`.
+    period: f64,
     retries_left: usize,
     asterism: Option<Identification>,
     tracker: Option<RefTracker>,
@@ -410,24 +419,22 @@ impl Acquisition {
                 })
             }
         };
-        check(
-            cfg.centroid_alpha > 0.0 && cfg.centroid_alpha <= 1.0,
-            "centroid_alpha",
-            cfg.centroid_alpha,
-            "a weight in (0, 1]",
-        )?;
-        check(
-            cfg.loop_alpha > 0.0 && cfg.loop_alpha <= 1.0,
-            "loop_alpha",
-            cfg.loop_alpha,
-            "a weight in (0, 1]",
-        )?;
-        check(
-            cfg.ref_frames >= 1,
-            "ref_frames",
-            cfg.ref_frames as f64,
-            "at least 1 frame",
-        )?;
+        for (field, v) in [
+            ("centroid_time", cfg.centroid_time),
+            ("loop_time", cfg.loop_time),
+            ("ref_time", cfg.ref_time),
+            ("ref_settle_time", cfg.ref_settle_time),
+            ("max_predicted_time", cfg.max_predicted_time),
+            ("lock_time", cfg.lock_time),
+            ("lost_time", cfg.lost_time),
+        ] {
+            check(
+                v.is_finite() && v > 0.0,
+                field,
+                v,
+                "a positive time in seconds",
+            )?;
+        }
         check(
             cfg.frame_period > 0.0,
             "frame_period",
@@ -467,6 +474,7 @@ impl Acquisition {
             stage_link_up: true,
             waiting_for: None,
         };
+        let period = cfg.frame_period;
         Ok(Self {
             pi: PiController::new(cfg.pi.clone()),
             retries_left: cfg.identify_retries,
@@ -482,6 +490,7 @@ impl Acquisition {
             before: Vec::new(),
             after: Vec::new(),
             settle_left: 0,
+            period,
             asterism: None,
             tracker: None,
             velocity: Point::default(),
@@ -563,7 +572,7 @@ impl Acquisition {
                         // they go on: the sky frames before must be dark.
                         self.refs_on = false;
                         self.before.clear();
-                        self.settle_left = self.cfg.ref_settle_frames;
+                        self.settle_left = self.frames(self.cfg.ref_settle_time);
                         fx.push(Effect::SetRefs(false));
                         fx.push(info(
                             "target confirmed: references off for the sky frames, then on to find them",
@@ -590,7 +599,7 @@ impl Acquisition {
                 if matches!(self.phase, Phase::Detecting | Phase::TargetSelected) {
                     self.refs_on = on;
                     self.before.clear();
-                    self.settle_left = if on { 0 } else { self.cfg.ref_settle_frames };
+                    self.settle_left = if on { 0 } else { self.frames(self.cfg.ref_settle_time) };
                     fx.push(Effect::SetRefs(on));
                 } else {
                     fx.push(warn("the references are under the sequence's control now"));
@@ -663,7 +672,7 @@ impl Acquisition {
                     self.retries_left = self.cfg.identify_retries;
                     if !self.refs_on {
                         self.refs_on = true;
-                        self.settle_left = self.cfg.ref_settle_frames;
+                        self.settle_left = self.frames(self.cfg.ref_settle_time);
                         fx.push(Effect::SetRefs(true));
                     }
                     fx.push(warn(&format!(
@@ -747,6 +756,7 @@ impl Acquisition {
             _ => self.cfg.frame_period,
         };
         self.last_t = Some(frame.meta.t);
+        self.period = dt;
         let mut image = frame.image.clone();
         // Once the loop is closed only the tracked windows matter: the learned
         // static map is applied without the full-frame search.
@@ -818,12 +828,13 @@ impl Acquisition {
                     None => !refs_lit,
                 };
                 if dark {
-                    push_bounded(&mut self.before, image.clone(), self.cfg.ref_frames);
+                    let n = self.frames(self.cfg.ref_time);
+                    push_bounded(&mut self.before, image.clone(), n);
                 }
-                if self.confirmed && self.before.len() >= self.cfg.ref_frames {
+                if self.confirmed && self.before.len() >= self.frames(self.cfg.ref_time) {
                     self.refs_on = true;
                     self.after.clear();
-                    self.settle_left = self.cfg.ref_settle_frames;
+                    self.settle_left = self.frames(self.cfg.ref_settle_time);
                     fx.push(Effect::SetRefs(true));
                     self.set_phase(Phase::ReferencesOn, &mut fx);
                 }
@@ -841,7 +852,7 @@ impl Acquisition {
                 if lit {
                     self.after.push(image.clone());
                 }
-                if self.after.len() >= self.cfg.ref_frames {
+                if self.after.len() >= self.frames(self.cfg.ref_time) {
                     self.try_identify(&mut fx);
                 }
             }
@@ -1006,11 +1017,12 @@ impl Acquisition {
             });
         match found {
             Some((k, c, brightness, flux)) => {
-                let a = if use_candidates {
-                    self.cfg.centroid_alpha
+                let tau = if use_candidates {
+                    self.cfg.centroid_time
                 } else {
-                    self.cfg.loop_alpha
+                    self.cfg.loop_time
                 };
+                let a = 1.0 - (-self.period / tau).exp();
                 t.filtered = t.filtered * (1.0 - a) + c * a;
                 t.raw = Some(c);
                 t.brightness = brightness;
@@ -1136,7 +1148,7 @@ impl Acquisition {
             self.enter_safe(why, fx);
             return;
         }
-        if !refs_lit || predicted > self.cfg.max_predicted_frames {
+        if !refs_lit || predicted > self.frames(self.cfg.max_predicted_time) {
             self.stop(fx);
             let why = if refs_lit {
                 "references lost: no measured match"
@@ -1159,7 +1171,7 @@ impl Acquisition {
         } else {
             self.in_lock = 0;
         }
-        if self.phase == Phase::Aligning && self.in_lock >= self.cfg.lock_frames {
+        if self.phase == Phase::Aligning && self.in_lock >= self.frames(self.cfg.lock_time) {
             self.set_phase(Phase::Holding, fx);
         } else if self.phase == Phase::Holding && sep > 3.0 * self.cfg.lock_radius {
             self.set_phase(Phase::Aligning, fx);
@@ -1191,16 +1203,22 @@ impl Acquisition {
             self.in_lock = 0;
             fx.push(info("target and references found again: loop resumed"));
             self.set_phase(back, fx);
-        } else if missed > self.cfg.lost_frames
-            || self
-                .tracker
-                .as_ref()
-                .is_some_and(|t| t.consecutive_predictions() > self.cfg.lost_frames)
-        {
-            self.fail(
-                format!("{reason} for more than {} frames", self.cfg.lost_frames),
-                fx,
-            );
+        } else {
+            let lost = self.frames(self.cfg.lost_time);
+            if missed > lost
+                || self
+                    .tracker
+                    .as_ref()
+                    .is_some_and(|t| t.consecutive_predictions() > lost)
+            {
+                self.fail(
+                    format!(
+                        "{reason} for more than {} s ({lost} frames)",
+                        self.cfg.lost_time
+                    ),
+                    fx,
+                );
+            }
         }
     }
 
@@ -1294,9 +1312,14 @@ impl Acquisition {
         s.waiting_for = waiting_for;
     }
 
+    /// Whole frames of the current period in `seconds`, at least one.
+    fn frames(&self, seconds: f64) -> usize {
+        ((seconds / self.period).round() as usize).max(1)
+    }
+
     /// What the current step waits for (see [`Snapshot::waiting_for`]).
     fn waiting_for(&self) -> Option<String> {
-        let n = self.cfg.ref_frames;
+        let n = self.frames(self.cfg.ref_time);
         match &self.phase {
             Phase::TargetSelected if self.confirmed => Some(format!(
                 "sky frames before the references go on: {} of {n}",
@@ -1307,8 +1330,8 @@ impl Acquisition {
                 self.after.len().min(n)
             )),
             Phase::Aligning => Some(format!(
-                "the fiber within {:.1} px of the star for {} frames",
-                self.cfg.lock_radius, self.cfg.lock_frames
+                "the fiber within {:.1} px of the star for {} s",
+                self.cfg.lock_radius, self.cfg.lock_time
             )),
             Phase::Safe(_) if self.camera_lost.is_some() => Some("frames from the camera".into()),
             Phase::Safe(_) if !self.link_up => Some("the stage link to come back".into()),

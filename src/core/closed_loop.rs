@@ -24,8 +24,9 @@ pub struct Script {
 
 impl Default for Script {
     fn default() -> Self {
-        // The paper identifies the references at t ≈ 2.4 s (48 frames of
-        // 50 ms); selecting at 0.5 s and confirming at 1.5 s lands there.
+        // Selecting at 0.5 s and confirming at 1.5 s lights the references
+        // on frame 31; they are identified on frame 35 (t = 1.75 s with
+        // 50 ms frames), earlier than the paper's t ≈ 2.4 s.
         Self {
             select_at: 10,
             select: AutoSelect::Brightest,
