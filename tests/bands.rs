@@ -56,7 +56,8 @@ fn refraction_moves_the_coupling_optimum_off_the_camera_centroid() {
             sim.advance();
         }
         let f = sim.step();
-        let t = f.meta.t + 0.5 * f.meta.exptime;
+        // One sample a frame: the frame's start.
+        let t = f.meta.t;
         let want = Point::new(128.0, 128.0) + b.offset(6.3, t);
         let (_, at) = eta_max(&f.fields[0], f.fields[0].position, mfd);
         eprintln!("frame {k}: optimum {at:?}, predicted {want:?}");

@@ -5,7 +5,7 @@
 
 use crate::core::sim::ao::{AoReport, AoSetup, ao_experiment, find_d_over_r0_ao};
 use crate::core::sim::fourier_ao::{FourierAo, ResidualPsd};
-use crate::core::sim::scene::{AoModel, Turbulence};
+use crate::core::sim::scene::{AoModel, MAX_LOOP_RATE, Turbulence};
 use serde_json::json;
 
 #[derive(clap::Args, Debug)]
@@ -82,9 +82,14 @@ fn check(a: &Args) -> anyhow::Result<()> {
         f.actuators
     );
     anyhow::ensure!(
-        f.wfs_rate.is_finite() && f.wfs_rate > 0.0,
-        "--wfs-rate must be a positive rate in Hz, got {}",
+        f.wfs_rate.is_finite() && f.wfs_rate > 0.0 && f.wfs_rate <= MAX_LOOP_RATE,
+        "--wfs-rate must be a rate from 0 to {MAX_LOOP_RATE} Hz, got {}",
         f.wfs_rate
+    );
+    anyhow::ensure!(
+        f.noise_variance().is_finite(),
+        "--guide-photons {} makes the WFS noise infinite",
+        f.guide_photons
     );
     anyhow::ensure!(
         f.guide_photons > 0.0,

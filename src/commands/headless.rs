@@ -66,7 +66,7 @@ pub struct Args {
     #[arg(long, value_enum)]
     pub ao_model: Option<crate::core::sim::scene::AoModel>,
     /// Exposure averaging: sub-steps of at most this many seconds per
-    /// frame (default: the scene's; 10 ms with the Fourier model).
+    /// frame (default: the scene's; 12.5 ms with the Fourier model).
     #[arg(long, value_name = "SECONDS")]
     pub exposure_step: Option<f64>,
     /// Per-frame telemetry: CSV when the name ends in .csv, else JSON lines.

@@ -381,8 +381,11 @@ pub struct Acquisition {
     after: Vec<Image>,
     settle_left: usize,
     /// The frame period the frame counts are made of: the frames' own
-    /// spacing, else `frame_period`.
+    /// spacing, smoothed, starting from `frame_period`.
     period: f64,
+    /// The current frame's time since the last, seconds (the filters'
+    /// weights).
+    dt: f64,
     retries_left: usize,
     asterism: Option<Identification>,
     tracker: Option<RefTracker>,
@@ -491,6 +494,7 @@ impl Acquisition {
             after: Vec::new(),
             settle_left: 0,
             period,
+            dt: period,
             asterism: None,
             tracker: None,
             velocity: Point::default(),
@@ -756,7 +760,14 @@ impl Acquisition {
             _ => self.cfg.frame_period,
         };
         self.last_t = Some(frame.meta.t);
-        self.period = dt;
+        // The period the counts are made of follows the frames' spacing,
+        // each frame moving it at most a tenth of the way and never by more
+        // than a factor of two: one long gap (a camera back after an
+        // outage) or a burst does not turn every timeout into one frame or
+        // into thousands.
+        let seen = dt.clamp(0.5 * self.period, 2.0 * self.period);
+        self.period += 0.1 * (seen - self.period);
+        self.dt = dt;
         let mut image = frame.image.clone();
         // Once the loop is closed only the tracked windows matter: the learned
         // static map is applied without the full-frame search.
@@ -1022,7 +1033,7 @@ impl Acquisition {
                 } else {
                     self.cfg.loop_time
                 };
-                let a = 1.0 - (-self.period / tau).exp();
+                let a = 1.0 - (-self.dt / tau).exp();
                 t.filtered = t.filtered * (1.0 - a) + c * a;
                 t.raw = Some(c);
                 t.brightness = brightness;

@@ -230,6 +230,11 @@ impl InsideScreen {
             .sum()
     }
 
+    /// Each grid mode's (fx, fy, current complex amplitude).
+    pub fn coefficients(&self) -> Vec<(f64, f64, Complex64)> {
+        self.modes.iter().map(|m| (m.fx, m.fy, m.c)).collect()
+    }
+
     /// Each grid mode's (fx, fy, model σ², current |c|²/2): for measuring
     /// the PSD of the screen a model draws.
     pub fn mode_powers(&self) -> Vec<(f64, f64, f64, f64)> {
@@ -263,15 +268,20 @@ pub struct TipTiltState {
     hist: VecDeque<(f64, f64)>,
 }
 
+/// The image motion of vibration lines at time `t`, rad per pupil pixel.
+fn vibration(lines: &[Line], t: f64) -> (f64, f64) {
+    let mut v = (0.0, 0.0);
+    for l in lines {
+        let a = l.peak * (l.omega * t + l.phase).sin();
+        v.0 += a * l.dir.0;
+        v.1 += a * l.dir.1;
+    }
+    v
+}
+
 impl TipTiltState {
     fn vibration(&self, t: f64) -> (f64, f64) {
-        let mut v = (0.0, 0.0);
-        for l in &self.lines {
-            let a = l.peak * (l.omega * t + l.phase).sin();
-            v.0 += a * l.dir.0;
-            v.1 += a * l.dir.1;
-        }
-        v
+        vibration(&self.lines, t)
     }
 
     /// Run the loop's steps up to time `t` on the input `tilt(t)`, and
@@ -354,6 +364,14 @@ impl Retilt {
         }
     }
 
+    /// Add the tilt `tilt` (rad per pupil pixel) to `phase` (box-sized).
+    fn add(&self, phase: &mut Array2<f32>, tilt: (f64, f64)) {
+        let (a, b) = (tilt.0 as f32, tilt.1 as f32);
+        for ((p, u), v) in phase.iter_mut().zip(&self.u).zip(&self.v) {
+            *p += a * u + b * v;
+        }
+    }
+
     /// Remove piston and tilt from `phase` (box-sized, row-major) and put
     /// the tilt `tilt` (rad per pupil pixel) in their place.
     fn apply(&self, phase: &mut [f32], tilt: (f64, f64)) {
@@ -386,6 +404,8 @@ pub struct AoResidual {
     full: PhaseScreen,
     inside: InsideScreen,
     tt: Option<(TipTiltState, TiltMap)>,
+    /// Vibration lines with the tip/tilt loop off: added as they are.
+    open_lines: Vec<Line>,
     retilt: Retilt,
     rng: ChaCha8Rng,
     t: f64,
@@ -422,7 +442,25 @@ impl AoResidual {
         let mut rng = ChaCha8Rng::seed_from_u64(seed ^ INSIDE_STREAM);
         let m = pupil.side().next_power_of_two();
         let inside = InsideScreen::new(&psd, m, atm.subharmonics, &mut rng);
-        let tt = Some(&ao.tip_tilt).filter(|l| l.enabled).map(|l| {
+        // The vibration lines, whether the loop runs or not (off, they move
+        // the image uncorrected).
+        let l = &ao.tip_tilt;
+        let mut vr = ChaCha8Rng::seed_from_u64(seed ^ VIBRATION_STREAM);
+        let per_lambda_over_d = 2.0 * PI / pupil.diameter;
+        let lines: Vec<Line> = l
+            .vibrations
+            .iter()
+            .map(|v| {
+                let a = v.angle.to_radians();
+                Line {
+                    omega: 2.0 * PI * v.frequency,
+                    peak: v.amplitude * std::f64::consts::SQRT_2 * per_lambda_over_d,
+                    dir: (a.cos(), a.sin()),
+                    phase: vr.random_range(0.0..2.0 * PI),
+                }
+            })
+            .collect();
+        let tt = l.enabled.then(|| {
             let side = pupil.side();
             let (mut suu, mut svv) = (0.0, 0.0);
             for j in 0..side {
@@ -444,21 +482,6 @@ impl AoResidual {
                 })
             };
             let map = full.tilt_map(&weight(0), &weight(1));
-            let mut vr = ChaCha8Rng::seed_from_u64(seed ^ VIBRATION_STREAM);
-            let per_lambda_over_d = 2.0 * PI / pupil.diameter;
-            let lines = l
-                .vibrations
-                .iter()
-                .map(|v| {
-                    let a = v.angle.to_radians();
-                    Line {
-                        omega: 2.0 * PI * v.frequency,
-                        peak: v.amplitude * std::f64::consts::SQRT_2 * per_lambda_over_d,
-                        dir: (a.cos(), a.sin()),
-                        phase: vr.random_range(0.0..2.0 * PI),
-                    }
-                })
-                .collect();
             (
                 TipTiltState {
                     lp: Integrator {
@@ -466,7 +489,7 @@ impl AoResidual {
                         gain: l.gain,
                         delay: l.delay,
                     },
-                    lines,
+                    lines: lines.clone(),
                     k: 0,
                     c: (0.0, 0.0),
                     next: (0.0, 0.0),
@@ -475,7 +498,9 @@ impl AoResidual {
                 map,
             )
         });
+        let open_lines = if l.enabled { Vec::new() } else { lines };
         Self {
+            open_lines,
             psd,
             outside,
             full,
@@ -522,6 +547,9 @@ impl AoResidual {
                     }
                 }
             }
+        } else if !self.open_lines.is_empty() {
+            let v = vibration(&self.open_lines, t);
+            self.retilt.add(out, v);
         }
     }
 
@@ -584,7 +612,17 @@ mod tests {
                 (fitted - mx).abs() < 1e-3 * (2.0 * PI / d),
                 "{t}: {fitted} vs {mx}"
             );
-            let _ = my;
+            // And along y, between the top and bottom of the middle column.
+            let (ic, jt, jb) = (side / 2, side - 1, 0);
+            let (_, vt) = pupil.coords(ic, jt);
+            let (_, vb) = pupil.coords(ic, jb);
+            let removed = ((ph[[jt, ic]] - fit[[jt, ic]]) - (ph[[jb, ic]] - fit[[jb, ic]])) as f64;
+            let fitted = removed / (vt - vb);
+            assert!(
+                (fitted - my).abs() < 1e-3 * (2.0 * PI / d),
+                "{t}: {fitted} vs {my}"
+            );
+            assert!(my.abs() > 1e-3 * (2.0 * PI / d), "a tilt to compare: {my}");
         }
     }
 
@@ -652,5 +690,77 @@ mod tests {
                 "{nu} Hz: {rms} λ/D vs {want}"
             );
         }
+    }
+
+    #[test]
+    fn modes_flow_with_the_wind_and_decorrelate_at_the_loop_bandwidth() {
+        // ⟨c(t + dt) c*(t)⟩ = a e^{2πi f·v dt} |c|², a = e^{−dt/τ}: with the
+        // flow's phase taken out, what is left is real and equal to a. A
+        // strong wind (300, 200) px/s turns the modes by up to 2 rad a
+        // step, so a flow the wrong way would leave about nothing.
+        let (ao, atm, pupil) = setup();
+        let psd = ResidualPsd::new(&ao, atm.r0, atm.l0, pupil.diameter, (300.0, 200.0));
+        let mut rng = ChaCha8Rng::seed_from_u64(21);
+        let mut s = InsideScreen::new(&psd, 64, false, &mut rng);
+        let dt = 0.5 * s.correlation_time();
+        let (mut num, mut den) = (Complex64::new(0.0, 0.0), 0.0);
+        for _ in 0..400 {
+            let before = s.coefficients();
+            s.evolve(dt, &mut rng);
+            for ((fx, fy, c0), (_, _, c1)) in before.iter().zip(s.coefficients()) {
+                let flow = Complex64::from_polar(1.0, 2.0 * PI * (fx * 300.0 + fy * 200.0) * dt);
+                num += c1 * c0.conj() * flow.conj();
+                den += c0.norm_sqr();
+            }
+        }
+        let k = num / den;
+        let a = (-0.5f64).exp();
+        assert!((k.re - a).abs() < 0.02, "{k} vs {a}");
+        assert!(k.im.abs() < 0.02, "{k}");
+    }
+
+    #[test]
+    fn vibrations_move_the_image_with_the_loop_off() {
+        let (mut ao, atm, pupil) = setup();
+        ao.tip_tilt = TipTiltLoop {
+            enabled: false,
+            vibrations: vec![crate::core::sim::fourier_ao::Vibration {
+                frequency: 40.0,
+                amplitude: 0.2,
+                angle: 0.0,
+            }],
+            ..TipTiltLoop::default()
+        };
+        let quiet = FourierAo {
+            tip_tilt: TipTiltLoop {
+                enabled: false,
+                ..TipTiltLoop::default()
+            },
+            ..ao.clone()
+        };
+        let side = pupil.side();
+        let mut a = AoResidual::new(&ao, atm, &pupil, (40.0, 26.0), 4);
+        let mut b = AoResidual::new(&quiet, atm, &pupil, (40.0, 26.0), 4);
+        let (mut pa, mut pb) = (Array2::zeros((side, side)), Array2::zeros((side, side)));
+        let mut s2 = 0.0;
+        let n = 400;
+        for k in 0..n {
+            let t = k as f64 * 1e-3;
+            a.phase_at(t, &mut pa);
+            b.phase_at(t, &mut pb);
+            // The difference is a pure x tilt.
+            let mut d = &pa - &pb;
+            let before = d.clone();
+            remove_tilt(&pupil, &mut d, 1.0);
+            let (i1, i0, j) = (side - 1, 0, side / 2);
+            let (u1, _) = pupil.coords(i1, j);
+            let (u0, _) = pupil.coords(i0, j);
+            let tilt = ((before[[j, i1]] - before[[j, i0]]) as f64) / (u1 - u0);
+            assert!(d.iter().all(|v| v.abs() < 1e-4));
+            s2 += tilt * tilt;
+        }
+        // 0.2 λ/D rms along x.
+        let rms = (s2 / n as f64).sqrt() * pupil.diameter / (2.0 * PI);
+        assert!((rms - 0.2).abs() < 0.01, "{rms}");
     }
 }

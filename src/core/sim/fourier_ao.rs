@@ -52,6 +52,20 @@ pub struct FourierAo {
     pub tip_tilt: TipTiltLoop,
 }
 
+impl FourierAo {
+    /// σ²_Δφ of one subaperture and one WFS frame, rad² (Rousset 1999,
+    /// diffraction-limited spots): photon plus read noise; 0 with no noise.
+    pub fn noise_variance(&self) -> f64 {
+        let n = self.guide_photons;
+        if n.is_finite() && n > 0.0 {
+            PI * PI / (2.0 * n)
+                + PI * PI * self.wfs_pixels * self.wfs_read_noise.powi(2) / (3.0 * n * n)
+        } else {
+            0.0
+        }
+    }
+}
+
 impl Default for FourierAo {
     fn default() -> Self {
         Self {
@@ -205,9 +219,9 @@ impl Integrator {
                 return mag < 1.0;
             }
         }
-        // At the Nyquist frequency the phase has not reached −π (no delay):
-        // the loop is stable for g < 2.
-        self.gain < 2.0
+        // The phase never reaches −π within the band (a delay under one
+        // frame): no encirclement of −1.
+        true
     }
 }
 
@@ -247,13 +261,7 @@ impl ResidualPsd {
             gain: ao.loop_gain,
             delay: ao.loop_delay,
         };
-        let n = ao.guide_photons;
-        let noise_var = if n.is_finite() && n > 0.0 {
-            PI * PI / (2.0 * n)
-                + PI * PI * ao.wfs_pixels * ao.wfs_read_noise.powi(2) / (3.0 * n * n)
-        } else {
-            0.0
-        };
+        let noise_var = ao.noise_variance();
         Self {
             r0,
             l0,
@@ -418,7 +426,7 @@ mod tests {
     }
 
     #[test]
-    fn integrator_without_delay_has_the_textbook_noise_gain() {
+    fn integrator_with_one_frame_of_delay_has_the_textbook_noise_gain() {
         for g in [0.2, 0.5, 1.0] {
             let i = Integrator {
                 rate: 1000.0,

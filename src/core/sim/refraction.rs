@@ -109,7 +109,11 @@ impl Bands {
         let Some(r) = &self.refraction else {
             return Point::default();
         };
-        let z = (r.zenith_angle + r.zenith_rate * t).to_radians();
+        // A target that sets is followed down to 85°; the plane-parallel
+        // formula does not hold lower anyway.
+        let z = (r.zenith_angle + r.zenith_rate * t)
+            .clamp(0.0, 85.0)
+            .to_radians();
         let dn = air_refractivity(self.science, r.pressure, r.temperature)
             - air_refractivity(self.camera, r.pressure, r.temperature);
         let px = r.adc_residual * dn * z.tan() * ARCSEC * self.pixels_per_arcsec(sampling);

@@ -293,7 +293,12 @@ impl Default for Scene {
 }
 
 /// The most sub-steps a frame's exposure is split into.
-pub const MAX_SUBSTEPS: usize = 1000;
+pub const MAX_SUBSTEPS: usize = 200;
+/// The most pupil samples a frame's sub-steps hold (their phases are kept
+/// until the renders: 64 MB of f32).
+pub const MAX_SUBSTEP_SAMPLES: usize = 1 << 24;
+/// The fastest tip/tilt loop, Hz: it is stepped in time.
+pub const MAX_LOOP_RATE: f64 = 1e5;
 
 fn validate_fourier(f: &FourierAo, diameter: f64) -> Result<(), SceneError> {
     let field = |k: &str| format!("turbulence.fourier.{k}");
@@ -330,6 +335,15 @@ fn validate_fourier(f: &FourierAo, diameter: f64) -> Result<(), SceneError> {
             format!("must be ≥ 0, got {}", f.wfs_read_noise),
         ));
     }
+    if !f.noise_variance().is_finite() {
+        return Err(invalid(
+            &field("guide_photons"),
+            format!(
+                "{} photons with {} e- read noise make the WFS noise infinite",
+                f.guide_photons, f.wfs_read_noise
+            ),
+        ));
+    }
     let check_loop = |name: &str, lp: Integrator, min_delay: f64| {
         if !(lp.delay.is_finite() && (min_delay..=8.0).contains(&lp.delay)) {
             return Err(invalid(
@@ -359,10 +373,13 @@ fn validate_fourier(f: &FourierAo, diameter: f64) -> Result<(), SceneError> {
     )?;
     if f.tip_tilt.enabled {
         let tt = &f.tip_tilt;
-        if !(tt.rate.is_finite() && tt.rate > 0.0) {
+        if !(tt.rate.is_finite() && tt.rate > 0.0 && tt.rate <= MAX_LOOP_RATE) {
             return Err(invalid(
                 "turbulence.fourier.tip_tilt.rate",
-                format!("must be a positive number, got {}", tt.rate),
+                format!(
+                    "must be a rate from 0 to {MAX_LOOP_RATE} Hz (it is stepped in time), got {}",
+                    tt.rate
+                ),
             ));
         }
         check_loop(
@@ -662,13 +679,17 @@ impl Scene {
         }
         if let Some(s) = t.exposure_step {
             pos("turbulence.exposure_step", s)?;
-            if self.frame_period / s > MAX_SUBSTEPS as f64 {
+            let ns = (self.frame_period / s).ceil();
+            let side = (2.0 * (self.pupil_diameter() / 2.0).floor() + 1.0).powi(2);
+            if ns > MAX_SUBSTEPS as f64 || ns * side > MAX_SUBSTEP_SAMPLES as f64 {
                 return Err(invalid(
                     "turbulence.exposure_step",
                     format!(
-                        "gives {:.0} sub-steps per frame of {} s; at most {MAX_SUBSTEPS}",
-                        (self.frame_period / s).ceil(),
-                        self.frame_period
+                        "gives {ns:.0} sub-steps per frame of {} s; at most {} with this pupil",
+                        self.frame_period,
+                        (MAX_SUBSTEP_SAMPLES as f64 / side)
+                            .min(MAX_SUBSTEPS as f64)
+                            .floor()
                     ),
                 ));
             }

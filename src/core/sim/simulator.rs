@@ -465,9 +465,21 @@ impl Simulator {
         self.substeps
     }
 
-    /// The residual phase `k` sub-steps into the current frame.
+    /// When sub-step `k` samples the residual, in frame periods from the
+    /// frame's start.
+    fn substep_time(&self, k: usize) -> f64 {
+        match self.substeps {
+            1 => 0.0,
+            ns => (k as f64 + 0.5) / ns as f64,
+        }
+    }
+
+    /// The residual phase of sub-step `k` of the current frame: one
+    /// sample a frame is the frame's start (the paper model's frames as
+    /// they always were); with sub-steps each is the middle of its share
+    /// of the exposure.
     fn phase_at(&mut self, k: usize) {
-        let frac = k as f64 / self.substeps as f64;
+        let frac = self.substep_time(k);
         match &mut self.residual {
             Residual::Paper {
                 screen,
@@ -577,6 +589,7 @@ impl Simulator {
     /// the middle sub-step's phase on the science pupil, each star where
     /// refraction puts it in that band at mid-exposure.
     fn render_science(&mut self, fields: &mut [StarField], on_chip: &dyn Fn(Point) -> bool) {
+        let t_mid = self.t + self.substep_time(self.substeps / 2) * self.scene.frame_period;
         let Some(sci) = self.science.as_mut() else {
             return;
         };
@@ -587,7 +600,6 @@ impl Simulator {
             &self.phases[ns / 2]
         };
         sci.resample(self.engine.pupil(), cam);
-        let t_mid = self.t + (ns / 2) as f64 / ns as f64 * self.scene.frame_period;
         let offset = sci.bands.offset(self.scene.sampling, t_mid);
         for f in fields.iter_mut() {
             f.position = f.position + offset;
@@ -641,9 +653,11 @@ impl Simulator {
         let phases = &self.phases;
         let groups = &self.groups;
         let job = |g: usize| {
-            let Ok(mut guard) = groups[g].lock() else {
-                return;
-            };
+            // A group whose helper panicked is redone here; its buffers are
+            // refilled, so a poisoned lock is taken as it is.
+            let mut guard = groups[g]
+                .lock()
+                .unwrap_or_else(std::sync::PoisonError::into_inner);
             let r = &mut *guard;
             r.image.fill(0.0);
             r.fields.resize_with(stars.len(), || Array2::zeros((n, n)));
@@ -671,7 +685,7 @@ impl Simulator {
         }
         let gain = (ns as f32).sqrt();
         for (g, m) in self.groups.iter().enumerate() {
-            let Ok(r) = m.lock() else { continue };
+            let r = m.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
             *image += &r.image;
             if g == mid % SUBSTEP_GROUPS {
                 for (f, src) in fields.iter_mut().zip(&r.fields) {
