@@ -8,11 +8,9 @@ use crate::core::acquire::AcquireConfig;
 use crate::core::closed_loop::{ClosedLoop, Script};
 use crate::core::contamination::{ContaminationSetup, contamination};
 use crate::core::frame::Point;
-use crate::core::sim::ao::{AoSetup, AoStats, SETTLE_TIME, ao_experiment};
-use crate::core::sim::ao_residual::AoResidual;
-use crate::core::sim::optics::{PsfEngine, Pupil, remove_tilt};
+use crate::core::sim::ao::{AoSetup, AoStats, ao_experiment, realization};
+use crate::core::sim::optics::{PsfEngine, Pupil};
 use crate::core::sim::scene::{AoModel, Scene, Turbulence};
-use crate::core::sim::screen::{PhaseScreen, ScreenParams};
 use crate::core::telemetry::summarize;
 use crate::io::plot;
 use anyhow::Context;
@@ -53,60 +51,20 @@ pub struct Fig1Images {
 pub fn fig1_images(setup: &AoSetup, d_over_r0: f64, d_over_r0_ao: f64, seed: u64) -> Fig1Images {
     let n = setup.size;
     let pupil = Pupil::new(n, setup.sampling, setup.obstruction);
-    let side = pupil.side();
     let peak = pupil.peak_fraction();
-    let d = pupil.diameter;
     let mut engine = PsfEngine::new(pupil.clone());
-    let params = ScreenParams {
-        n: setup.screen_size,
-        r0: d / d_over_r0,
-        l0: setup.l0_over_d * d,
-        subharmonics: setup.subharmonics,
-        highpass: 0.0,
-    };
-    let mut raw = Array2::<f32>::zeros((side, side));
-    let mut fourier = None;
-    match setup.model {
-        AoModel::Paper => {
-            let screen = PhaseScreen::from_seed(params, seed);
-            let x0 = ((setup.screen_size - side) / 2) as f64;
-            screen.sample_into(x0, x0, 1.0, &mut raw);
-        }
-        AoModel::Fourier => {
-            let wind = (setup.wind.0 * d, setup.wind.1 * d);
-            let mut res = AoResidual::new(&setup.fourier, params, &pupil, wind, seed);
-            res.uncorrected_at(SETTLE_TIME, &mut raw);
-            let mut ph = Array2::<f32>::zeros((side, side));
-            res.phase_at(SETTLE_TIME, &mut ph);
-            fourier = Some(ph);
-        }
-    }
-    let scale_on = (d_over_r0_ao / d_over_r0).powf(5.0 / 6.0) as f32;
+    let (ph_off, ph_on) = realization(setup, &pupil, d_over_r0, d_over_r0_ao, seed);
     let c = (n / 2) as f64;
     let star = Point::new(c, c);
-    // As in `ao_experiment`: scale, the AO's own tilt loop (AO on only),
-    // then the fast tip/tilt on both.
-    let mut image = |scale: f32, ao_tilt_gain: f64, corrected: Option<&Array2<f32>>| {
-        let mut ph = corrected
-            .cloned()
-            .unwrap_or_else(|| raw.mapv(|v| v * scale));
-        if ao_tilt_gain > 0.0 {
-            remove_tilt(&pupil, &mut ph, ao_tilt_gain);
-        }
-        if setup.tip_tilt_gain > 0.0 {
-            remove_tilt(&pupil, &mut ph, setup.tip_tilt_gain);
-        }
+    let mut image = |ph: &Array2<f32>| {
         let mut img = Array2::<f32>::zeros((n, n));
         engine.intensity(ph.view(), star, 1.0, &mut img);
         let on_axis = img[[n / 2, n / 2]] as f64 / peak;
         img.mapv_inplace(|v| (v as f64 / peak) as f32);
         (img, on_axis)
     };
-    let (off, off_on_axis) = image(1.0, 0.0, None);
-    let (on, on_on_axis) = match &fourier {
-        Some(ph) => image(1.0, 0.0, Some(ph)),
-        None => image(scale_on, setup.ao_tilt_gain, None),
-    };
+    let (off, off_on_axis) = image(&ph_off);
+    let (on, on_on_axis) = image(&ph_on);
     // Show the central half.
     let (a, b) = (n / 4, n - n / 4);
     let crop = |img: &Array2<f32>| img.slice(ndarray::s![a..b, a..b]).to_owned();

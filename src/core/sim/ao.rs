@@ -122,6 +122,54 @@ impl Acc {
     }
 }
 
+/// One realization's pupil phases (AO off, AO on) from `seed`, over the
+/// pupil's box: the screen at D/r0 on whole screen pixels; AO on, the
+/// paper's model (scaled to D/r0′, the AO's own tilt loop) or the Fourier
+/// model's `AoResidual` of the same screen once settled; then the fast
+/// tip/tilt on both.
+pub fn realization(
+    setup: &AoSetup,
+    pupil: &Pupil,
+    d_over_r0: f64,
+    d_over_r0_ao: f64,
+    seed: u64,
+) -> (Array2<f32>, Array2<f32>) {
+    let side = pupil.side();
+    let d = pupil.diameter;
+    let params = ScreenParams {
+        n: setup.screen_size,
+        r0: d / d_over_r0,
+        l0: setup.l0_over_d * d,
+        subharmonics: setup.subharmonics,
+        highpass: 0.0,
+    };
+    let mut off = Array2::<f32>::zeros((side, side));
+    let mut on = Array2::<f32>::zeros((side, side));
+    match setup.model {
+        AoModel::Paper => {
+            let screen = PhaseScreen::from_seed(params, seed);
+            let x0 = ((setup.screen_size - side) / 2) as f64;
+            screen.sample_into(x0, x0, 1.0, &mut off);
+            let scale = (d_over_r0_ao / d_over_r0).powf(5.0 / 6.0) as f32;
+            on.assign(&off.mapv(|v| v * scale));
+            if setup.ao_tilt_gain > 0.0 {
+                remove_tilt(pupil, &mut on, setup.ao_tilt_gain);
+            }
+        }
+        AoModel::Fourier => {
+            let wind = (setup.wind.0 * d, setup.wind.1 * d);
+            let mut res = AoResidual::new(&setup.fourier, params, pupil, wind, seed);
+            res.uncorrected_at(SETTLE_TIME, &mut off);
+            res.phase_at(SETTLE_TIME, &mut on);
+        }
+    }
+    if setup.tip_tilt_gain > 0.0 {
+        remove_tilt(pupil, &mut off, setup.tip_tilt_gain);
+        remove_tilt(pupil, &mut on, setup.tip_tilt_gain);
+    }
+    (off, on)
+}
+
 /// Run the experiment: `realizations` screens from `seed`.
 pub fn ao_experiment(
     setup: &AoSetup,
@@ -132,55 +180,21 @@ pub fn ao_experiment(
 ) -> AoReport {
     let n = setup.size;
     let pupil = Pupil::new(n, setup.sampling, setup.obstruction);
-    let side = pupil.side();
-    let d = pupil.diameter;
     let peak = pupil.peak_fraction();
     let mut engine = PsfEngine::new(pupil.clone());
-    let params = ScreenParams {
-        n: setup.screen_size,
-        r0: d / d_over_r0,
-        l0: setup.l0_over_d * d,
-        subharmonics: setup.subharmonics,
-        highpass: 0.0,
-    };
     let c = (n / 2) as f64;
     let star = Point::new(c, c);
-    let scale_on = (d_over_r0_ao / d_over_r0).powf(5.0 / 6.0);
     let mut img = Array2::<f32>::zeros((n, n));
-    let mut raw = Array2::<f32>::zeros((side, side));
-    let mut ph = Array2::<f32>::zeros((side, side));
     let (mut off, mut on) = (Acc::new(n), Acc::new(n));
-    let x0 = ((setup.screen_size - side) / 2) as f64;
-    let wind = (setup.wind.0 * d, setup.wind.1 * d);
     for r in 0..realizations {
-        let seed_r = seed.wrapping_add(r as u64);
-        let mut fourier = None;
-        match setup.model {
-            AoModel::Paper => {
-                let screen = PhaseScreen::from_seed(params, seed_r);
-                screen.sample_into(x0, x0, 1.0, &mut raw);
-            }
-            AoModel::Fourier => {
-                let res = AoResidual::new(&setup.fourier, params, &pupil, wind, seed_r);
-                res.uncorrected_at(SETTLE_TIME, &mut raw);
-                fourier = Some(res);
-            }
-        }
-        for (acc, on) in [(&mut off, false), (&mut on, true)] {
-            match (&mut fourier, on) {
-                (Some(res), true) => res.phase_at(SETTLE_TIME, &mut ph),
-                (None, true) => {
-                    ph.assign(&raw);
-                    ph.mapv_inplace(|v| v * scale_on as f32);
-                    if setup.ao_tilt_gain > 0.0 {
-                        remove_tilt(&pupil, &mut ph, setup.ao_tilt_gain);
-                    }
-                }
-                (_, false) => ph.assign(&raw),
-            }
-            if setup.tip_tilt_gain > 0.0 {
-                remove_tilt(&pupil, &mut ph, setup.tip_tilt_gain);
-            }
+        let (ph_off, ph_on) = realization(
+            setup,
+            &pupil,
+            d_over_r0,
+            d_over_r0_ao,
+            seed.wrapping_add(r as u64),
+        );
+        for (acc, ph) in [(&mut off, &ph_off), (&mut on, &ph_on)] {
             engine.intensity(ph.view(), star, 1.0, &mut img);
             acc.on_axis.push(img[[n / 2, n / 2]] as f64 / peak);
             acc.max
