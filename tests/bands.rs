@@ -98,3 +98,54 @@ fn the_longer_band_sees_a_higher_strehl() {
     assert!((0.35..0.45).contains(&cam), "camera band η {cam}");
     assert!((0.62..0.74).contains(&sci), "science band η {sci}");
 }
+
+#[test]
+fn bad_ao_and_band_settings_are_refused_by_name() {
+    let err = |edit: &dyn Fn(&mut Scene)| {
+        let mut s = Scene::preset("fourier").unwrap();
+        edit(&mut s);
+        s.validate().unwrap_err().to_string()
+    };
+    assert_eq!(
+        err(&|s| s.turbulence.fourier.loop_gain = 1.5),
+        "scene field `turbulence.fourier.loop_gain`: 1.5 with a delay of 2 frames makes the loop unstable"
+    );
+    assert_eq!(
+        err(&|s| s.turbulence.fourier.tip_tilt.rate = 1e9),
+        "scene field `turbulence.fourier.tip_tilt.rate`: must be a rate from 0 to 100000 Hz (it is stepped in time), got 1000000000"
+    );
+    assert_eq!(
+        err(&|s| s.turbulence.fourier.guide_photons = 1e-160),
+        "scene field `turbulence.fourier.guide_photons`: 1e-160 photons with 0.5 e- read noise make the WFS noise infinite"
+    );
+    let e = err(&|s| s.turbulence.exposure_step = Some(1e-6));
+    assert!(
+        e.starts_with("scene field `turbulence.exposure_step`: gives 500")
+            && e.ends_with("sub-steps per frame of 0.05 s; at most 200 with this pupil"),
+        "{e}"
+    );
+    assert_eq!(
+        err(&|s| s.bands = Some(Bands {
+            science: 100.0,
+            ..Bands::default()
+        })),
+        "scene field `bands.science`: expected a wavelength from 0.3 to 25 µm, got 100"
+    );
+    assert_eq!(
+        err(&|s| {
+            s.bands = Some(Bands {
+                refraction: Some(Refraction {
+                    zenith_angle: f64::NAN,
+                    ..Refraction::default()
+                }),
+                ..Bands::default()
+            })
+        }),
+        "scene field `bands.refraction.zenith_angle`: expected degrees from 0 to 80"
+    );
+    // And from a file: the parse names the key.
+    let e = Scene::from_toml_str("[turbulence.fourier]\nactuators = \"ten\"\n")
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("actuators"), "{e}");
+}

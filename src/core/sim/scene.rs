@@ -339,7 +339,7 @@ fn validate_fourier(f: &FourierAo, diameter: f64) -> Result<(), SceneError> {
         return Err(invalid(
             &field("guide_photons"),
             format!(
-                "{} photons with {} e- read noise make the WFS noise infinite",
+                "{:e} photons with {} e- read noise make the WFS noise infinite",
                 f.guide_photons, f.wfs_read_noise
             ),
         ));
