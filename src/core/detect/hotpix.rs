@@ -461,9 +461,16 @@ impl HotPixels {
         } else {
             BTreeSet::new()
         };
-        for ((y, x), v) in image.indexed_iter() {
-            if !v.is_finite() {
-                set.insert((y, x));
+        // Most frames have no blank pixel: one pass that vectorizes says so.
+        let all_finite = match image.as_slice() {
+            Some(px) => px.iter().fold(true, |ok, v| ok & v.is_finite()),
+            None => image.iter().all(|v| v.is_finite()),
+        };
+        if !all_finite {
+            for ((y, x), v) in image.indexed_iter() {
+                if !v.is_finite() {
+                    set.insert((y, x));
+                }
             }
         }
         if !set.is_empty() {

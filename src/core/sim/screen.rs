@@ -304,6 +304,29 @@ impl PhaseScreen {
         let (ny, nx) = out.dim();
         let n = self.params.n;
         let g = &self.grid;
+        if bx + nx < n && by + ny < n {
+            // No wrap: rows as slices (the same arithmetic, vectorized).
+            for j in 0..ny {
+                let (r0, r1) = (g.row(by + j), g.row(by + j + 1));
+                let (Some(r0), Some(r1)) = (r0.as_slice(), r1.as_slice()) else {
+                    break;
+                };
+                let (a0, a1) = (&r0[bx..bx + nx], &r0[bx + 1..bx + nx + 1]);
+                let (b0, b1) = (&r1[bx..bx + nx], &r1[bx + 1..bx + nx + 1]);
+                let mut row = out.row_mut(j);
+                let Some(o) = row.as_slice_mut() else {
+                    break;
+                };
+                for i in 0..nx {
+                    let a = a0[i] * (1.0 - tx) + a1[i] * tx;
+                    let b = b0[i] * (1.0 - tx) + b1[i] * tx;
+                    o[i] = (a * (1.0 - ty) + b * ty) * s;
+                }
+                if j + 1 == ny {
+                    return;
+                }
+            }
+        }
         for j in 0..ny {
             let y0i = (by + j) % n;
             let y1i = (y0i + 1) % n;
@@ -322,20 +345,36 @@ impl PhaseScreen {
         if self.subs.is_empty() {
             return;
         }
-        // Re(c e^{iθx} e^{iθy}) separably: per mode, nx + ny exponentials.
-        let mut ex = vec![Complex64::new(0.0, 0.0); nx];
+        // Re(c e^{iθx} e^{iθy}) separably: per mode, nx + ny exponentials;
+        // the real and imaginary parts in separate rows so the sum over a
+        // row vectorizes.
+        let (mut ex_re, mut ex_im) = (vec![0.0f64; nx], vec![0.0f64; nx]);
         let mut ey = vec![Complex64::new(0.0, 0.0); ny];
+        let contiguous = out.is_standard_layout();
         for &(mfx, mfy, c) in &self.subs {
-            for (i, e) in ex.iter_mut().enumerate() {
-                *e = Complex64::from_polar(1.0, 2.0 * PI * mfx * (xs + i as f64)) * c;
+            for i in 0..nx {
+                let e = Complex64::from_polar(1.0, 2.0 * PI * mfx * (xs + i as f64)) * c;
+                ex_re[i] = e.re;
+                ex_im[i] = e.im;
             }
             for (j, e) in ey.iter_mut().enumerate() {
                 *e = Complex64::from_polar(1.0, 2.0 * PI * mfy * (ys + j as f64));
             }
             for (j, eyj) in ey.iter().enumerate() {
-                for (i, exi) in ex.iter().enumerate() {
-                    let re = exi.re * eyj.re - exi.im * eyj.im;
-                    out[[j, i]] += (re * scale) as f32;
+                let mut row = out.row_mut(j);
+                match row.as_slice_mut() {
+                    Some(o) if contiguous => {
+                        for i in 0..nx {
+                            let re = ex_re[i] * eyj.re - ex_im[i] * eyj.im;
+                            o[i] += (re * scale) as f32;
+                        }
+                    }
+                    _ => {
+                        for (i, o) in row.iter_mut().enumerate() {
+                            let re = ex_re[i] * eyj.re - ex_im[i] * eyj.im;
+                            *o += (re * scale) as f32;
+                        }
+                    }
                 }
             }
         }
