@@ -523,7 +523,7 @@ fn the_bare_command_takes_runs_options() {
     assert_eq!(o.status.code(), Some(1));
     assert_eq!(
         stderr(&o).trim(),
-        "smfcouple: cannot read scene file no-such-scene: no such file (and not a preset: single, binary, crossing, fourier)"
+        "smfcouple: cannot read scene file no-such-scene: no such file (and not a preset: single, binary, crossing, fourier, long, long-binary)"
     );
     // Options before a subcommand are the bare command's, not the
     // subcommand's: clap says so.
@@ -574,7 +574,7 @@ fn run_takes_every_recording_option_headless_takes() {
 fn scene_show_prints_a_preset_a_scene_file_can_start_from() {
     use smfcouple::core::sim::scene::Scene;
     let dir = tempfile::tempdir().unwrap();
-    for name in ["single", "binary", "crossing", "fourier"] {
+    for name in ["single", "binary", "crossing", "fourier", "long"] {
         let o = smf(&["scene", "show", name]);
         assert!(o.status.success(), "{}", stderr(&o));
         let text = stdout(&o);
@@ -612,7 +612,11 @@ fn scene_show_prints_a_preset_a_scene_file_can_start_from() {
         )
     );
     let list = stdout(&smf(&["scene", "list"]));
-    assert_eq!(list.lines().count(), 4, "{list}");
+    assert_eq!(list.lines().count(), 6, "{list}");
+    assert!(
+        list.lines().all(|l| l.split_whitespace().count() > 3),
+        "{list}"
+    );
     let o = smf(&["scene", "show", "nope"]);
     assert_eq!(o.status.code(), Some(1));
     assert!(stderr(&o).contains("nope: no such file (and not a preset"));

@@ -76,6 +76,7 @@ fn pupil_plane_overlap_equals_the_image_plane_one_through_turbulence() {
         position: star,
         origin: (0, 0),
         field,
+        offset: Point::default(),
     };
     let c = (n / 2) as f64;
     for off in [

@@ -29,6 +29,7 @@ fn airy_field(pos: Point, flux: f64, obstruction: f64) -> StarField {
         position: pos,
         origin: (0, 0),
         field,
+        offset: Point::default(),
     }
 }
 
@@ -103,6 +104,7 @@ fn matched_gaussian_couples_fully_and_coupled_flux_is_f_eta() {
         position: at,
         origin: (0, 0),
         field,
+        offset: Point::default(),
     };
     let e = eta(&f, at, 9.0);
     assert!((e - 1.0).abs() < 1e-5, "{e}");
@@ -178,6 +180,7 @@ fn a_cropped_field_with_an_origin_couples_the_same() {
     let cropped = StarField {
         origin: (x0, y0),
         field: crop,
+        offset: Point::default(),
         ..full.clone()
     };
     for at in [pos, pos + Point::new(3.5, -2.0)] {

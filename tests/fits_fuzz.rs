@@ -55,6 +55,7 @@ fn corpus() -> Vec<(String, Vec<u8>)> {
             position: Point::new(20.0, 17.0),
             origin: (14, 12),
             field,
+            offset: Point::default(),
         }],
         ..Frame::from_image(4, image.clone())
     };

@@ -61,6 +61,7 @@ fn sample_frame(integer_pixels: bool) -> Frame {
             fiber: Some(Point::new(120.4, 98.7)),
             seed: Some(u64::MAX - 5),
             source: None,
+            ..FrameMeta::default()
         },
         image,
         fields: vec![
@@ -70,6 +71,7 @@ fn sample_frame(integer_pixels: bool) -> Frame {
                 position: Point::new(100.37, 87.91),
                 origin: (94, 81),
                 field: f1,
+                offset: Point::default(),
             },
             StarField {
                 name: "companion's".into(),
@@ -77,6 +79,7 @@ fn sample_frame(integer_pixels: bool) -> Frame {
                 position: Point::new(75.5, 110.125),
                 origin: (71, 105),
                 field: f2,
+                offset: Point::default(),
             },
         ],
     }

@@ -140,7 +140,14 @@ fn rewinding_a_replay_gives_the_same_frames_again() {
 fn read_csv(path: &Path) -> Vec<Vec<String>> {
     let text = std::fs::read_to_string(path).unwrap();
     let mut lines = text.lines();
-    assert_eq!(lines.next(), Some(TelemetryRow::CSV_HEADER));
+    // Columns are only ever appended: a recording made before the newer
+    // ones has a prefix of today's header, and its columns keep their
+    // places.
+    let header = lines.next().unwrap_or_default();
+    assert!(
+        TelemetryRow::CSV_HEADER.starts_with(header) && !header.is_empty(),
+        "{header}"
+    );
     lines
         .map(|l| l.split(',').map(str::to_string).collect())
         .collect()

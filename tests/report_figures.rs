@@ -173,6 +173,13 @@ fn row(k: u64) -> TelemetryRow {
         tracking: String::new(),
         candidates: 0,
         hot_pixels: 0,
+        rotation: f64::NAN,
+        injected: f64::NAN,
+        contamination: f64::NAN,
+        receiver: f64::NAN,
+        offset_x: 0.0,
+        offset_y: 0.0,
+        maintenance: String::new(),
     }
 }
 

@@ -187,6 +187,29 @@ pub fn measure_with(
         });
         out.insert("headless_200_s".into(), ms / 1e3);
     }
+    if want("observation_1h_s") {
+        // The hour of `--scene long` with scan and dither, unpaced, the
+        // simulation and the telemetry included, as `headless --duration
+        // 3600` runs it in lock-step. One run (it is long); below scale 1
+        // a part of the hour, scaled to the whole.
+        let long = Scene::preset("long").ok_or_else(|| anyhow::anyhow!("no long preset"))?;
+        let per_hour = (3600.0 / long.frame_period).round();
+        let part = scale.clamp(0.01, 1.0);
+        let mut cfg = AcquireConfig::default();
+        cfg.maintain.modes = crate::core::maintain::Modes {
+            scan: true,
+            dither: true,
+        };
+        let mut cl = ClosedLoop::new(long, 1, cfg, Script::default())?;
+        let mut summary = crate::core::telemetry::SummaryBuilder::default();
+        let t0 = Instant::now();
+        for _ in 0..(per_hour * part) as usize {
+            let (_, row) = cl.step();
+            summary.push(&row);
+        }
+        black_box(summary.finish(0));
+        out.insert("observation_1h_s".into(), t0.elapsed().as_secs_f64() / part);
+    }
     if want("contamination_s") {
         let seps: Vec<f64> = (0..20).map(|k| 0.5 + 0.5 * k as f64).collect();
         let setup = ContaminationSetup::default();

@@ -34,7 +34,8 @@ use std::sync::Arc;
 
 #[derive(clap::Args, Debug)]
 pub struct Args {
-    /// A preset (single, binary, crossing, fourier) or a scene TOML file.
+    /// A preset (single, binary, crossing, fourier, long, long-binary) or
+    /// a scene TOML file.
     #[arg(long, default_value = "single")]
     pub scene: String,
     /// Simulator seed: the same seed gives the same frames, bit for bit.
@@ -44,6 +45,19 @@ pub struct Args {
     /// until this many have come).
     #[arg(long, default_value_t = 200)]
     pub frames: usize,
+    /// Simulated seconds to run instead of --frames (the simulator's
+    /// frames: 72000 for an hour of 50 ms frames).
+    #[arg(long, value_name = "SECONDS")]
+    pub duration: Option<f64>,
+    /// Pointing maintenance once holding: camera (hold the camera's target
+    /// point), scan (Gaussian fit of the receiver's flux over a grid of
+    /// offsets), dither (circular modulation and lock-in), or scan+dither.
+    #[arg(long, default_value = "camera", value_parser = parse_modes)]
+    pub maintenance: crate::core::maintain::Modes,
+    /// Give the scene a receiver (if it has none) whose readings have this
+    /// signal-to-noise ratio when the star couples at η = 0.5.
+    #[arg(long, value_name = "SNR")]
+    pub receiver_snr: Option<f64>,
     /// Target choice: brightest, index:K (candidate list, brightest first)
     /// or nearest:X,Y (0-based pixels).
     #[arg(long, default_value = "brightest", value_parser = parse_select)]
@@ -138,6 +152,9 @@ impl Default for Args {
             scene: "single".into(),
             seed: 1,
             frames: 200,
+            duration: None,
+            maintenance: Default::default(),
+            receiver_snr: None,
             select: AutoSelect::Brightest,
             select_at: 10,
             confirm_at: 30,
@@ -207,13 +224,34 @@ fn parse_select(s: &str) -> Result<AutoSelect, String> {
     s.parse()
 }
 
+fn parse_modes(s: &str) -> Result<crate::core::maintain::Modes, String> {
+    s.parse()
+}
+
 fn config(a: &Args) -> AcquireConfig {
-    AcquireConfig {
+    let mut cfg = AcquireConfig {
         target_point: match a.target {
             Target::Centroid => TargetPoint::Centroid,
             Target::Matched => TargetPoint::Matched,
         },
         ..AcquireConfig::default()
+    };
+    cfg.maintain.modes = a.maintenance;
+    cfg
+}
+
+/// The simulator's frames to run: --duration in simulated seconds, else
+/// --frames.
+fn frames_for(a: &Args, frame_period: f64) -> anyhow::Result<usize> {
+    match a.duration {
+        None => Ok(a.frames),
+        Some(d) => {
+            anyhow::ensure!(
+                d.is_finite() && d > 0.0 && d / frame_period <= 1e9,
+                "--duration is a time in simulated seconds above 0 (at most 1e9 frames), got {d}"
+            );
+            Ok((d / frame_period).round().max(1.0) as usize)
+        }
     }
 }
 
@@ -275,6 +313,13 @@ pub fn build(a: &Args) -> anyhow::Result<ClosedLoop> {
     }
     if let Some(s) = a.exposure_step {
         scene.turbulence.exposure_step = Some(s);
+    }
+    if let Some(snr) = a.receiver_snr {
+        anyhow::ensure!(
+            snr.is_finite() && snr > 0.0,
+            "--receiver-snr is a signal-to-noise ratio above 0, got {snr}"
+        );
+        scene.receiver.get_or_insert_with(Default::default).snr = Some(snr);
     }
     if let Some(hz) = a.paced_hz {
         anyhow::ensure!(
@@ -408,8 +453,9 @@ pub fn execute_with(a: &Args, out: Keep) -> anyhow::Result<Outcome> {
         if a.paced_hz.is_none() && a.stage.is_some() && !a.unpaced {
             paced = Some(1.0 / cl.sim.frame_period());
         }
+        let frames = frames_for(a, cl.sim.frame_period())?;
         let source = Source::Simulator(Box::new(cl.sim));
-        (source, acquire, script, rec, a.frames, paced.is_none())
+        (source, acquire, script, rec, frames, paced.is_none())
     };
     let progress = Arc::new(Progress::new(
         frames as u64,
@@ -608,6 +654,19 @@ fn print_summary(rs: &RunSummary, reason: Option<&str>) {
     println!("R (10-frame mean), last 50 {:.3}", s.r_mean_last50);
     println!("eta, last 50              {:.3}", s.eta_mean_last50);
     println!("final state               {}", s.final_state);
+    if s.locked_at_frame.is_some() {
+        println!(
+            "R after the first lock    mean {:.3}, least {:.3}",
+            s.r_mean_after_lock, s.r_min_after_lock
+        );
+        println!("lock lost                 {} times", s.lock_lost);
+    }
+    if s.receiver_mean.is_finite() {
+        println!("receiver, mean after lock {:.1} counts", s.receiver_mean);
+    }
+    if s.contamination_mean.is_finite() {
+        println!("contamination, mean       {:.2e}", s.contamination_mean);
+    }
     if let Some(why) = reason {
         println!("reason                    {why}");
     }

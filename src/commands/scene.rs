@@ -31,6 +31,8 @@ fn about(name: &str) -> &'static str {
         "binary" => "a resolved companion 30 px away at 0.7 of the target's flux",
         "crossing" => "the fiber's straight path to the star runs over a reference spot",
         "fourier" => "single, behind the Fourier model of an AO loop (Strehl 0.5)",
+        "long" => "an hour on single: parallactic rotation, a 0.3 λ/D offset, a receiver",
+        "long-binary" => "long with an equal companion 5 MFD (45 px) away",
         _ => "",
     }
 }
@@ -40,7 +42,7 @@ pub fn run(a: &Args) -> anyhow::Result<()> {
         Action::Show { scene } => print!("{}", commented_toml(&Scene::load(scene)?)?),
         Action::List => {
             for name in PRESETS {
-                println!("{name:<10} {}", about(name));
+                println!("{name:<11} {}", about(name));
             }
         }
     }

@@ -15,6 +15,7 @@ use crate::core::detect::{
 };
 use crate::core::frame::{Frame, Image, Point};
 use crate::core::identify::{self, Identification, IdentifyParams};
+use crate::core::maintain::{MaintainConfig, MaintainView, Maintainer, Modes};
 use crate::core::matched;
 use serde::{Deserialize, Serialize};
 
@@ -135,6 +136,13 @@ pub struct AcquireConfig {
     pub lock_radius: f64,
     /// Time in a row under `lock_radius` to declare holding, seconds.
     pub lock_time: f64,
+    /// Time in a row beyond 3 × `lock_radius` before holding is given up
+    /// for aligning, seconds: a single frame of image wander is not a lost
+    /// lock.
+    pub unlock_time: f64,
+    /// Pointing maintenance once holding (scan, dither) from the
+    /// receiver's readings.
+    pub maintain: MaintainConfig,
     /// Time without the target or the references (stage stopped) before
     /// the run fails, seconds.
     pub lost_time: f64,
@@ -186,6 +194,8 @@ impl Default for AcquireConfig {
             max_predicted_time: 1.0,
             lock_radius: 1.0,
             lock_time: 0.25,
+            unlock_time: 0.25,
+            maintain: MaintainConfig::default(),
             lost_time: 2.0,
             target_point: TargetPoint::Centroid,
             mfd: 9.0,
@@ -238,6 +248,10 @@ pub enum Command {
     CameraDown(String),
     /// Frames arrive again.
     CameraUp,
+    /// Scan the fiber about its offset now (while holding).
+    Scan,
+    /// Switch the pointing maintenance's modes.
+    SetMaintenance(Modes),
 }
 
 /// Severity of a message.
@@ -345,6 +359,8 @@ pub struct Snapshot {
     pub hot_pixels: usize,
     pub refs_on: bool,
     pub stage_link_up: bool,
+    /// Pointing maintenance: modes, offset, activity, receiver level.
+    pub maintenance: MaintainView,
     /// What the current step waits for, in the operator's words, where it
     /// waits for something other than a key (frames to collect, the link
     /// or the camera to come back, the loop to converge).
@@ -396,6 +412,9 @@ pub struct Acquisition {
     /// Why the camera is down, while it is.
     camera_lost: Option<String>,
     in_lock: usize,
+    /// Frames in a row beyond 3 × `lock_radius` while holding.
+    out_of_lock: usize,
+    maint: Maintainer,
     /// The phase to return to when a safe state clears.
     resume: Option<Phase>,
     last_t: Option<f64>,
@@ -429,6 +448,7 @@ impl Acquisition {
             ("ref_settle_time", cfg.ref_settle_time),
             ("max_predicted_time", cfg.max_predicted_time),
             ("lock_time", cfg.lock_time),
+            ("unlock_time", cfg.unlock_time),
             ("lost_time", cfg.lost_time),
         ] {
             check(
@@ -456,6 +476,14 @@ impl Acquisition {
             cfg.threshold_step,
             "a factor above 1",
         )?;
+        if let Some((field, v, expected)) = cfg.maintain.check() {
+            return Err(AcquireError::Setting {
+                field,
+                value: v.to_string(),
+                expected,
+            });
+        }
+        let maint = Maintainer::new(cfg.maintain.clone(), cfg.mfd);
         let snapshot = Snapshot {
             frame: 0,
             t: 0.0,
@@ -475,6 +503,7 @@ impl Acquisition {
             hot_pixels: 0,
             refs_on: false,
             stage_link_up: true,
+            maintenance: maint.view(),
             waiting_for: None,
         };
         let period = cfg.frame_period;
@@ -502,6 +531,8 @@ impl Acquisition {
             link_up: true,
             camera_lost: None,
             in_lock: 0,
+            out_of_lock: 0,
+            maint,
             resume: None,
             last_t: None,
             last_full_t: None,
@@ -741,7 +772,22 @@ impl Acquisition {
                     self.fail(why, &mut fx);
                 }
             }
+            Command::Scan => {
+                if !self.maint.modes().scan {
+                    fx.push(warn("scanning is off: switch the maintenance to scan first"));
+                } else {
+                    match self.maint.request_scan() {
+                        Ok(()) => fx.push(info("scanning for the coupling optimum")),
+                        Err(why) => fx.push(warn(why)),
+                    }
+                }
+            }
+            Command::SetMaintenance(m) => {
+                self.maint.set_modes(m);
+                fx.push(info(&format!("pointing maintenance: {}", m.name())));
+            }
         }
+        self.snapshot.maintenance = self.maint.view();
         self.snapshot.params = self.cfg.detect.clone();
         self.snapshot.phase = self.phase.clone();
         self.snapshot.refs_on = self.refs_on;
@@ -883,9 +929,32 @@ impl Acquisition {
                 self.try_resume(&reason, &mut fx);
             }
         }
+        self.maintain(frame, &mut fx);
         self.update_snapshot(frame, hot.len());
         self.last_image = image;
         fx
+    }
+
+    /// Pointing maintenance: this frame's fiber position relative to the
+    /// camera's target point, then the receiver's readings that came with
+    /// it.
+    fn maintain(&mut self, frame: &Frame, fx: &mut Vec<Effect>) {
+        let holding = self.phase == Phase::Holding;
+        let rel = match (&self.target, &self.tracker) {
+            (Some(t), Some(tr)) if self.is_closed_loop() && t.missed == 0 => {
+                Some((tr.fiber() - t.aim, t.brightness))
+            }
+            _ => None,
+        };
+        if let Some(m) = self.maint.frame(frame.meta.t, holding, rel) {
+            fx.push(info(&m));
+        }
+        for r in &frame.meta.receiver {
+            if let Some(m) = self.maint.reading(*r) {
+                fx.push(info(&m));
+            }
+        }
+        self.snapshot.maintenance = self.maint.view();
     }
 
     fn is_closed_loop(&self) -> bool {
@@ -1172,7 +1241,10 @@ impl Acquisition {
         if !self.link_up {
             return;
         }
-        let error = aim - fiber;
+        // The setpoint: the camera's target point plus the maintenance's
+        // offset (and its scan point or modulation while holding).
+        let t = self.last_t.unwrap_or(0.0);
+        let error = aim + self.maint.setpoint(t) - fiber;
         let v = self.pi.update(error, dt);
         self.velocity = v;
         fx.push(Effect::SetVelocity(v));
@@ -1182,9 +1254,17 @@ impl Acquisition {
         } else {
             self.in_lock = 0;
         }
+        if sep > 3.0 * self.cfg.lock_radius {
+            self.out_of_lock += 1;
+        } else {
+            self.out_of_lock = 0;
+        }
         if self.phase == Phase::Aligning && self.in_lock >= self.frames(self.cfg.lock_time) {
+            self.out_of_lock = 0;
             self.set_phase(Phase::Holding, fx);
-        } else if self.phase == Phase::Holding && sep > 3.0 * self.cfg.lock_radius {
+        } else if self.phase == Phase::Holding
+            && self.out_of_lock >= self.frames(self.cfg.unlock_time)
+        {
             self.set_phase(Phase::Aligning, fx);
         }
     }
@@ -1292,7 +1372,9 @@ impl Acquisition {
         self.pi.reset();
         self.velocity = Point::default();
         self.in_lock = 0;
+        self.out_of_lock = 0;
         self.resume = None;
+        self.maint.reset();
     }
 
     fn update_snapshot(&mut self, frame: &Frame, hot: usize) {

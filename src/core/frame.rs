@@ -76,6 +76,26 @@ pub struct FrameMeta {
     pub seed: Option<u64>,
     /// Where the frame came from (file and HDU), for messages.
     pub source: Option<String>,
+    /// The target's parallactic angle at mid-exposure, degrees (PARANG).
+    pub parallactic: Option<f64>,
+    /// How far the sky has turned on the detector since the start, degrees
+    /// from +x towards +y (ROTANG).
+    pub rotation: Option<f64>,
+    /// Receiver readings that ended during this frame's exposure, oldest
+    /// first (RECN, RECk, RECTk, RECEk).
+    pub receiver: Vec<Reading>,
+}
+
+/// One reading of the receiver that monitors the flux injected into the
+/// science fiber (a photodiode or a spectrograph's exposure meter).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct Reading {
+    /// End of the reading's integration, seconds since the start.
+    pub t: f64,
+    /// Its integration time, seconds.
+    pub exposure: f64,
+    /// Counts, background subtracted (noise included).
+    pub counts: f64,
 }
 
 /// The complex focal-plane field of one star, sampled on the image grid.
@@ -95,6 +115,10 @@ pub struct StarField {
     pub origin: (usize, usize),
     /// The field, indexed `[[y, x]]` like the image.
     pub field: Array2<Complex32>,
+    /// Where the fiber's band sees this field relative to the sampled one,
+    /// pixels (non-common-path and refraction offsets between the camera
+    /// and the fiber): the mode at `p` overlaps the field at `p − offset`.
+    pub offset: Point,
 }
 
 /// One acquisition-camera frame.

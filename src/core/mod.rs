@@ -14,6 +14,7 @@ pub mod events;
 pub mod forkjoin;
 pub mod frame;
 pub mod identify;
+pub mod maintain;
 pub mod matched;
 pub mod replay;
 pub mod sim;

@@ -5,7 +5,12 @@
 //! complex fields when it has them (simulated frames and their recordings):
 //! η at the true fiber position (the FIBERX/FIBERY of the frame, falling back
 //! to the inferred one), η̂_max over the 25×25 grid around the target star,
-//! R = η/η̂_max and its 10-sample moving average (paper §3.1).
+//! R = η/η̂_max and its 10-sample moving average (paper §3.1). η is taken
+//! in the fiber's band: a field's `offset` (non-common-path, refraction)
+//! displaces it. The flux injected into the fiber, Σ F·η over every star
+//! (a binary's companion included), its contamination by the companion,
+//! the receiver's readings, the sky's rotation and the maintenance's offset
+//! are recorded beside them.
 
 use crate::core::acquire::Snapshot;
 use crate::core::coupling::{self, MovingAverage};
@@ -42,16 +47,30 @@ pub struct TelemetryRow {
     pub tracking: String,
     pub candidates: usize,
     pub hot_pixels: usize,
+    /// The sky's rotation on the detector, degrees (NaN: none).
+    pub rotation: f64,
+    /// Flux injected into the fiber at its true position, Σ F·η over the
+    /// stars, ADU per frame (NaN without fields).
+    pub injected: f64,
+    /// The companion's injected flux over the target's (NaN: single star).
+    pub contamination: f64,
+    /// The receiver's last reading in this frame, counts (NaN: none).
+    pub receiver: f64,
+    /// Pointing maintenance: the offset from the camera's target point,
+    /// pixels, and what it is doing.
+    pub offset_x: f64,
+    pub offset_y: f64,
+    pub maintenance: String,
 }
 
 impl TelemetryRow {
     /// CSV header line matching [`TelemetryRow::csv`].
-    pub const CSV_HEADER: &'static str = "frame,t,state,star_x,star_y,fiber_x,fiber_y,separation_px,separation_mfd,eta,eta_max,r,r_avg10,true_fiber_x,true_fiber_y,vx,vy,refs_on,tracking,candidates,hot_pixels";
+    pub const CSV_HEADER: &'static str = "frame,t,state,star_x,star_y,fiber_x,fiber_y,separation_px,separation_mfd,eta,eta_max,r,r_avg10,true_fiber_x,true_fiber_y,vx,vy,refs_on,tracking,candidates,hot_pixels,rotation,injected,contamination,receiver,offset_x,offset_y,maintenance";
 
     /// The row as one CSV line (no newline).
     pub fn csv(&self) -> String {
         format!(
-            "{},{:.4},{},{:.4},{:.4},{:.4},{:.4},{:.4},{:.5},{:.6},{:.6},{:.5},{:.5},{:.4},{:.4},{:.4},{:.4},{},{},{},{}",
+            "{},{:.4},{},{:.4},{:.4},{:.4},{:.4},{:.4},{:.5},{:.6},{:.6},{:.5},{:.5},{:.4},{:.4},{:.4},{:.4},{},{},{},{},{:.4},{:.2},{:.4e},{:.2},{:.4},{:.4},{}",
             self.frame,
             self.t,
             self.state,
@@ -72,7 +91,14 @@ impl TelemetryRow {
             self.refs_on,
             self.tracking,
             self.candidates,
-            self.hot_pixels
+            self.hot_pixels,
+            self.rotation,
+            self.injected,
+            self.contamination,
+            self.receiver,
+            self.offset_x,
+            self.offset_y,
+            self.maintenance
         )
     }
 }
@@ -102,16 +128,31 @@ impl Telemetry {
         let true_fiber = frame.meta.fiber;
         let (mut eta, mut eta_max, mut r) = (nan, nan, nan);
         // Coupling only once the loop knows where the fiber is.
+        let (mut injected, mut contamination) = (nan, nan);
         if let (Some(target), Some(fiber)) = (star, true_fiber.or(snap.fiber))
             && snap.fiber.is_some()
-            && let Some(field) = nearest_field(frame, target)
+            && let Some(k) = nearest_field(frame, target)
         {
+            let field = &frame.fields[k];
             let centre = snap.target.as_ref().and_then(|t| t.raw).unwrap_or(target);
-            let c = coupling::coupling(field, fiber, centre, self.mfd);
+            let c = coupling::coupling(field, fiber - field.offset, centre, self.mfd);
             eta = c.eta;
             eta_max = c.eta_max;
             r = c.r;
+            let own = c.eta * field.flux;
+            let others: f64 = frame
+                .fields
+                .iter()
+                .enumerate()
+                .filter(|(i, _)| *i != k)
+                .map(|(_, f)| coupling::coupled_flux(f, fiber - f.offset, self.mfd))
+                .sum();
+            injected = own + others;
+            if frame.fields.len() > 1 && own > 0.0 {
+                contamination = others / own;
+            }
         }
+        let m = &snap.maintenance;
         let r_avg10 = if r.is_finite() {
             self.r_avg.push(r)
         } else {
@@ -143,16 +184,29 @@ impl Telemetry {
             },
             candidates: snap.candidates.len(),
             hot_pixels: snap.hot_pixels,
+            rotation: frame.meta.rotation.unwrap_or(nan),
+            injected,
+            contamination,
+            receiver: frame.meta.receiver.last().map_or(nan, |r| r.counts),
+            offset_x: m.offset.x,
+            offset_y: m.offset.y,
+            maintenance: m.activity.clone(),
         }
     }
 }
 
 /// The star field nearest the target (the selected component of a binary).
-fn nearest_field(frame: &Frame, target: Point) -> Option<&crate::core::frame::StarField> {
+fn nearest_field(frame: &Frame, target: Point) -> Option<usize> {
     frame
         .fields
         .iter()
-        .min_by(|a, b| a.position.dist(target).total_cmp(&b.position.dist(target)))
+        .enumerate()
+        .min_by(|a, b| {
+            a.1.position
+                .dist(target)
+                .total_cmp(&b.1.position.dist(target))
+        })
+        .map(|(k, _)| k)
 }
 
 /// What a whole run amounted to.
@@ -173,6 +227,57 @@ pub struct Summary {
     pub eta_mean_last50: f64,
     pub final_state: String,
     pub frames_dropped: u64,
+    /// Mean per-frame R from the first lock on.
+    pub r_mean_after_lock: f64,
+    /// The least 10-frame mean of R from the first lock on (the paper's
+    /// smoothed R).
+    pub r_min_after_lock: f64,
+    /// The least single-frame R from the first lock on.
+    pub r_min_frame_after_lock: f64,
+    /// Times the loop left holding after the first lock.
+    pub lock_lost: usize,
+    /// Mean of the receiver's readings from the first lock on, counts.
+    pub receiver_mean: f64,
+    /// Mean contamination from the first lock on (NaN: single star).
+    pub contamination_mean: f64,
+}
+
+/// A running mean and minimum of finite values.
+#[derive(Clone, Copy, Debug)]
+struct Running {
+    sum: f64,
+    n: usize,
+    min: f64,
+}
+
+impl Default for Running {
+    fn default() -> Self {
+        Self {
+            sum: 0.0,
+            n: 0,
+            min: f64::INFINITY,
+        }
+    }
+}
+
+impl Running {
+    fn push(&mut self, v: f64) {
+        if v.is_finite() {
+            self.sum += v;
+            self.n += 1;
+            self.min = self.min.min(v);
+        }
+    }
+    fn mean(&self) -> f64 {
+        if self.n == 0 {
+            f64::NAN
+        } else {
+            self.sum / self.n as f64
+        }
+    }
+    fn min(&self) -> f64 {
+        if self.n == 0 { f64::NAN } else { self.min }
+    }
 }
 
 /// The summary built row by row, in constant memory whatever the run's
@@ -184,6 +289,12 @@ pub struct SummaryBuilder {
     locked: Option<u64>,
     ident: Option<(u64, f64)>,
     last: std::collections::VecDeque<TelemetryRow>,
+    r_after: Running,
+    r_avg_after: Running,
+    receiver_after: Running,
+    contamination_after: Running,
+    lock_lost: usize,
+    was_holding: bool,
 }
 
 /// Rows the final figures are taken over.
@@ -195,6 +306,17 @@ impl SummaryBuilder {
         if self.locked.is_none() && r.state == "holding" {
             self.locked = Some(r.frame);
         }
+        let holding = r.state == "holding";
+        if self.locked.is_some() {
+            self.r_after.push(r.r);
+            self.r_avg_after.push(r.r_avg10);
+            self.receiver_after.push(r.receiver);
+            self.contamination_after.push(r.contamination);
+            if self.was_holding && !holding {
+                self.lock_lost += 1;
+            }
+        }
+        self.was_holding = holding;
         if self.ident.is_none() && r.fiber_x.is_finite() {
             self.ident = Some((r.frame, r.separation_mfd));
         }
@@ -244,6 +366,12 @@ impl SummaryBuilder {
             eta_mean_last50: mean(&|r| r.eta),
             final_state: self.last.back().map_or(String::new(), |r| r.state.clone()),
             frames_dropped,
+            r_mean_after_lock: self.r_after.mean(),
+            r_min_after_lock: self.r_avg_after.min(),
+            r_min_frame_after_lock: self.r_after.min(),
+            lock_lost: self.lock_lost,
+            receiver_mean: self.receiver_after.mean(),
+            contamination_mean: self.contamination_after.mean(),
         }
     }
 }

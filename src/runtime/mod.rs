@@ -425,7 +425,7 @@ pub struct Runtime {
 /// source finished it, or a frame that could not be read.
 enum Timed {
     Frame {
-        frame: Frame,
+        frame: Box<Frame>,
         at: Instant,
     },
     Problem(String),
@@ -883,7 +883,7 @@ fn source_loop(
                     break;
                 };
                 Timed::Frame {
-                    frame,
+                    frame: Box::new(frame),
                     at: Instant::now(),
                 }
             }
@@ -895,7 +895,7 @@ fn source_loop(
                     Ok((frame, note)) => {
                         repaired = note;
                         Timed::Frame {
-                            frame,
+                            frame: Box::new(frame),
                             at: Instant::now(),
                         }
                     }
@@ -913,7 +913,7 @@ fn source_loop(
                             }
                         }
                         Timed::Frame {
-                            frame: *f,
+                            frame: f,
                             at: Instant::now(),
                         }
                     }
@@ -935,7 +935,7 @@ fn source_loop(
                 }
                 match arrived.pop_front() {
                     Some(Arrival::Frame(frame)) => Timed::Frame {
-                        frame: *frame,
+                        frame,
                         at: Instant::now(),
                     },
                     Some(Arrival::Problem(p)) => Timed::Problem(p),
@@ -1083,7 +1083,7 @@ async fn core_loop(
             timed = frame_rx.recv() => {
                 let (frame, at) = match timed {
                     None => break,
-                    Some(Timed::Frame { frame, at }) => (frame, at),
+                    Some(Timed::Frame { frame, at }) => (*frame, at),
                     Some(Timed::Repaired(p)) => {
                         // The frame was used: reported, not counted as lost.
                         messages.push(Logged {

@@ -191,7 +191,7 @@ pub fn inverse_normal_cdf(p: f64) -> f64 {
 /// Small means (most pixels: the halo) by inversion of the CDF with one
 /// uniform, moderate ones by `rand_distr`, and the normal approximation
 /// above 1e4 where its skewness (1/√λ ≤ 0.01) is negligible.
-fn poisson(lambda: f64, rng: &mut impl Rng) -> f64 {
+pub(crate) fn poisson(lambda: f64, rng: &mut impl Rng) -> f64 {
     if lambda <= 0.0 || !lambda.is_finite() {
         return 0.0;
     }

@@ -7,7 +7,9 @@
 
 use super::detector::DetectorParams;
 use super::fourier_ao::{FourierAo, Integrator};
+use super::receiver::ReceiverParams;
 use super::refraction::Bands;
+use super::rotation::{Site, SkyRotation};
 use super::stage::StageParams;
 use crate::core::frame::Point;
 use serde::{Deserialize, Serialize};
@@ -263,6 +265,36 @@ pub struct Scene {
     /// The camera's and the science fiber's bands when they differ, with
     /// the differential refraction between them; absent: one band.
     pub bands: Option<Bands>,
+    /// The sky turning against the instrument (the stars turn about a
+    /// centre, the fibers stay); absent: no rotation.
+    pub sky_rotation: Option<SkyRotation>,
+    /// A static and a drifting offset between the camera's image and where
+    /// the fiber couples best; absent: none.
+    pub science_offset: Option<ScienceOffset>,
+    /// The receiver that measures the flux injected into the fiber;
+    /// absent: none.
+    pub receiver: Option<ReceiverParams>,
+}
+
+/// Where the fiber couples best against where the camera sees the star:
+/// non-common-path aberrations between the camera's and the fiber's paths
+/// leave a static offset, and differential refraction (or a flexure) a
+/// slow drift. In λ/D of the camera's image.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ScienceOffset {
+    /// The static offset, λ/D.
+    pub ncpa: Point,
+    /// Its drift, λ/D per hour.
+    pub drift: Point,
+}
+
+impl ScienceOffset {
+    /// The offset at `t` seconds, pixels of an image sampled at `sampling`
+    /// px per λ/D.
+    pub fn at(&self, t: f64, sampling: f64) -> Point {
+        (self.ncpa + self.drift * (t / 3600.0)) * sampling
+    }
 }
 
 impl Default for Scene {
@@ -288,6 +320,9 @@ impl Default for Scene {
             tip_tilt: None,
             field_rotation: 0.0,
             bands: None,
+            sky_rotation: None,
+            science_offset: None,
+            receiver: None,
         }
     }
 }
@@ -491,7 +526,14 @@ pub enum KeyValue {
 }
 
 /// Names of the built-in presets.
-pub const PRESETS: [&str; 4] = ["single", "binary", "crossing", "fourier"];
+pub const PRESETS: [&str; 6] = [
+    "single",
+    "binary",
+    "crossing",
+    "fourier",
+    "long",
+    "long-binary",
+];
 
 /// The largest frame side the simulator takes, pixels.
 pub const MAX_FRAME_SIZE: usize = 1024;
@@ -534,7 +576,43 @@ impl Scene {
                 },
                 ..base
             }),
+            // An hour on the single star: the sky turning at the
+            // parallactic rate of a star crossing the meridian 30° from the
+            // zenith at latitude 20° (28°/h at transit), a static offset of
+            // 0.3 λ/D between the camera's centroid and the coupling
+            // optimum and a drift of 0.2 λ/D over the hour, and a receiver
+            // on the fiber.
+            "long" => Some(Scene {
+                name: "long".into(),
+                ..Self::long(base)
+            }),
+            // The same hour on an equal binary 5 MFD (45 px) apart: its
+            // companion turns about the target.
+            "long-binary" => Some(Scene {
+                name: "long-binary".into(),
+                companion: Some(Companion {
+                    separation: 45.0,
+                    position_angle: 60.0,
+                    flux_ratio: 1.0,
+                }),
+                ..Self::long(base)
+            }),
             _ => None,
+        }
+    }
+
+    fn long(base: Scene) -> Scene {
+        Scene {
+            sky_rotation: Some(SkyRotation {
+                site: Some(Site::default()),
+                ..SkyRotation::default()
+            }),
+            science_offset: Some(ScienceOffset {
+                ncpa: Point::new(0.3, 0.0),
+                drift: Point::new(0.0, 0.2),
+            }),
+            receiver: Some(ReceiverParams::default()),
+            ..base
         }
     }
 
@@ -785,6 +863,60 @@ impl Scene {
         if !self.field_rotation.is_finite() {
             return Err(invalid("field_rotation", "must be finite"));
         }
+        if let Some(r) = &self.sky_rotation {
+            finite("sky_rotation.centre", r.centre)?;
+            if !r.rate.is_finite() {
+                return Err(invalid(
+                    "sky_rotation.rate",
+                    format!("expected a rate in degrees per second, got {}", r.rate),
+                ));
+            }
+            if !(r.residual.is_finite() && (0.0..=1.0).contains(&r.residual)) {
+                return Err(invalid(
+                    "sky_rotation.residual",
+                    format!(
+                        "expected the fraction a derotator leaves, 0 to 1, got {}",
+                        r.residual
+                    ),
+                ));
+            }
+            if let Some(site) = &r.site {
+                for (k, v, lim) in [
+                    ("latitude", site.latitude, 89.9),
+                    ("declination", site.declination, 90.0),
+                    ("hour_angle", site.hour_angle, 12.0),
+                ] {
+                    if !(v.is_finite() && v.abs() <= lim) {
+                        return Err(invalid(
+                            &format!("sky_rotation.site.{k}"),
+                            format!("expected a value from −{lim} to {lim}, got {v}"),
+                        ));
+                    }
+                }
+            }
+        }
+        if let Some(o) = &self.science_offset {
+            finite("science_offset.ncpa", o.ncpa)?;
+            finite("science_offset.drift", o.drift)?;
+        }
+        if let Some(rc) = &self.receiver {
+            if !(rc.rate.is_finite() && rc.rate > 0.0 && rc.rate <= 1e5) {
+                return Err(invalid(
+                    "receiver.rate",
+                    format!(
+                        "expected readings per second, above 0 and at most 1e5, got {}",
+                        rc.rate
+                    ),
+                ));
+            }
+            pos("receiver.mfd", rc.mfd)?;
+            nonneg("receiver.throughput", rc.throughput)?;
+            nonneg("receiver.background", rc.background)?;
+            nonneg("receiver.read_noise", rc.read_noise)?;
+            if let Some(v) = rc.snr {
+                pos("receiver.snr", v)?;
+            }
+        }
         if !valid_start_date(&self.start_date) {
             return Err(invalid(
                 "start_date",
@@ -916,6 +1048,52 @@ impl Scene {
                 r("ZENRATE", rf.zenith_rate, "zenith angle rate [deg/s]");
                 r("ADCRESID", rf.adc_residual, "refraction left by the ADC");
             }
+        }
+        if let Some(rot) = &self.sky_rotation {
+            r(
+                "ROTCENX",
+                rot.centre.x,
+                "sky rotation centre x [px, 0-based]",
+            );
+            r(
+                "ROTCENY",
+                rot.centre.y,
+                "sky rotation centre y [px, 0-based]",
+            );
+            r("DEROTRES", rot.residual, "rotation left by the derotator");
+            match &rot.site {
+                Some(site) => {
+                    r("SITELAT", site.latitude, "site latitude [deg]");
+                    r("TARGDEC", site.declination, "target declination [deg]");
+                    r("HA0", site.hour_angle, "hour angle at t=0 [h]");
+                }
+                None => r("SKYRATE", rot.rate, "sky rotation rate [deg/s]"),
+            }
+        }
+        if let Some(o) = &self.science_offset {
+            r(
+                "NCPAX",
+                o.ncpa.x,
+                "coupling optimum - centroid x [lambda/D]",
+            );
+            r(
+                "NCPAY",
+                o.ncpa.y,
+                "coupling optimum - centroid y [lambda/D]",
+            );
+            r("NCPADRX", o.drift.x, "its drift x [lambda/D per hour]");
+            r("NCPADRY", o.drift.y, "its drift y [lambda/D per hour]");
+        }
+        if let Some(rc) = &self.receiver {
+            r("RECRATE", rc.rate, "receiver readings per second");
+            r("RECMFD", rc.mfd, "fiber mode-field diameter [px]");
+            r(
+                "RECTHRU",
+                rc.effective_throughput(self.star.flux, self.frame_period),
+                "receiver e- per injected ADU",
+            );
+            r("RECBKG", rc.background, "receiver background [e-/s]");
+            r("RECRON", rc.read_noise, "receiver read noise [e- rms]");
         }
         k.push((
             "AOMODEL".into(),

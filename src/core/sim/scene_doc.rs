@@ -285,6 +285,61 @@ const LAYOUT: &[Doc] = &[
         "adc_residual",
         "Fraction of the refraction an atmospheric dispersion corrector leaves (1: none).",
     ),
+    opt_section(
+        "sky_rotation",
+        "The sky turning against the instrument: the stars turn about a centre, the reference and science fibers stay; absent: no rotation.",
+    ),
+    key(
+        "centre",
+        "The detector point the sky turns about (the rotator's axis), pixels, 0-based.",
+    ),
+    key(
+        "rate",
+        "A fixed rotation rate, degrees per second (used when no site is given).",
+    ),
+    key(
+        "residual",
+        "Fraction of the rotation a derotator leaves (1: no derotator).",
+    ),
+    opt_section(
+        "sky_rotation.site",
+        "The parallactic angle's change from the site and the target; absent: the fixed rate.",
+    ),
+    key("latitude", "Site latitude, degrees (north positive)."),
+    key("declination", "Target declination, degrees."),
+    key(
+        "hour_angle",
+        "Target hour angle at the start, hours (negative: east of the meridian).",
+    ),
+    opt_section(
+        "science_offset",
+        "Where the fiber couples best against the camera's centroid (non-common-path aberrations, refraction); absent: none.",
+    ),
+    key("ncpa", "The static offset, λ/D of the camera's image."),
+    key("drift", "Its drift, λ/D per hour."),
+    opt_section(
+        "receiver",
+        "The receiver that measures the flux injected into the science fiber (photodiode, exposure meter); absent: none.",
+    ),
+    key(
+        "rate",
+        "Readings per second (each integrates 1/rate seconds, back to back).",
+    ),
+    key("mfd", "The fiber's mode-field diameter, camera pixels."),
+    key(
+        "throughput",
+        "Detected electrons per ADU of the camera's flux injected into the fiber.",
+    ),
+    key(
+        "background",
+        "Background (sky, dark, thermal), electrons per second.",
+    ),
+    key("read_noise", "Read noise, electrons rms per reading."),
+    opt(
+        "snr",
+        "If set, the throughput giving this signal-to-noise per reading when the star couples at an η of 0.5; absent: throughput as set.",
+        "10.0",
+    ),
 ];
 
 /// A TOML value on one line: points as inline tables `{ x = …, y = … }`.
@@ -379,6 +434,10 @@ fn absent_default(d: &Doc, out: &str) -> String {
         "tip_tilt" => toml::Value::try_from(super::scene::TipTilt::default()).ok(),
         "bands" => toml::Value::try_from(super::refraction::Bands::default()).ok(),
         "bands.refraction" => toml::Value::try_from(super::refraction::Refraction::default()).ok(),
+        "sky_rotation" => toml::Value::try_from(super::rotation::SkyRotation::default()).ok(),
+        "sky_rotation.site" => toml::Value::try_from(super::rotation::Site::default()).ok(),
+        "science_offset" => toml::Value::try_from(super::scene::ScienceOffset::default()).ok(),
+        "receiver" => toml::Value::try_from(super::receiver::ReceiverParams::default()).ok(),
         _ => None,
     };
     defaults
@@ -438,6 +497,12 @@ mod tests {
             refraction: Some(Default::default()),
             ..Default::default()
         });
+        full.sky_rotation = Some(Default::default());
+        full.science_offset = Some(Default::default());
+        full.receiver = Some(crate::core::sim::receiver::ReceiverParams {
+            snr: Some(10.0),
+            ..Default::default()
+        });
         let mut fields = Vec::new();
         leaves(&toml::Value::try_from(&full).unwrap(), "", &mut fields);
         let mut docs = documented();
@@ -482,5 +547,9 @@ mod tests {
         assert_eq!(scene.turbulence.exposure_step, Some(0.0125));
         let bands = scene.bands.expect("bands switched on");
         assert_eq!(bands.refraction, Some(Default::default()));
+        assert_eq!(scene.sky_rotation, Some(Default::default()));
+        assert_eq!(scene.science_offset, Some(Default::default()));
+        let rc = scene.receiver.expect("receiver switched on");
+        assert_eq!(rc.snr, Some(10.0));
     }
 }

@@ -12,6 +12,7 @@
 use super::ao_residual::AoResidual;
 use super::detector::Detector;
 use super::optics::{PsfEngine, Pupil, remove_tilt};
+use super::receiver::Receiver;
 use super::refraction::Bands;
 use super::scene::{AoModel, MAX_SUBSTEPS, Scene, SceneError, date_obs};
 use super::screen::{PhaseScreen, ScreenParams};
@@ -26,6 +27,7 @@ use std::sync::Mutex;
 /// Seeds of the independent random streams, derived from the run seed.
 const SCREEN_STREAM: u64 = 0x5343_5245_454e;
 const NOISE_STREAM: u64 = 0x004e_4f49_5345;
+const RECEIVER_STREAM: u64 = 0x5245_4345_4956;
 
 /// Three static reference-fiber spots.
 struct RefSpots {
@@ -257,6 +259,7 @@ pub struct Simulator {
     /// Where the telescope's pointing has moved the sky on the detector
     /// (pixels): guide pulses of a mount move the stars, not the fibers.
     pointing: Point,
+    receiver: Option<Receiver>,
     index: u64,
     t: f64,
 }
@@ -349,6 +352,14 @@ impl Simulator {
             stage,
             refs_on: false,
             pointing: Point::default(),
+            receiver: scene.receiver.clone().map(|p| {
+                Receiver::new(
+                    p,
+                    scene.star.flux,
+                    scene.frame_period,
+                    seed ^ RECEIVER_STREAM,
+                )
+            }),
             index: 0,
             t: 0.0,
             seed,
@@ -417,14 +428,47 @@ impl Simulator {
 
     /// Input positions of the stars at the current time: target first, then
     /// the companion if any.
+    ///
+    /// With the sky turning, the target turns about the rotation centre
+    /// (it drifts unless it sits on it) and the companion's position angle
+    /// turns with the sky.
     pub fn star_positions(&self) -> Vec<Point> {
-        let target = self.scene.star.position + self.scene.drift * self.t + self.pointing;
+        let rot = self.sky_angle();
+        let sky = self.scene.star.position + self.scene.drift * self.t;
+        let sky = match &self.scene.sky_rotation {
+            Some(r) => r.turn(sky, rot),
+            None => sky,
+        };
+        let target = sky + self.pointing;
         let mut v = vec![target];
         if let Some(c) = &self.scene.companion {
-            let a = c.position_angle.to_radians();
+            let a = (c.position_angle + rot).to_radians();
             v.push(target + Point::new(a.cos(), a.sin()) * c.separation);
         }
         v
+    }
+
+    /// How far the sky has turned on the detector now, degrees (0 without
+    /// sky rotation).
+    pub fn sky_angle(&self) -> f64 {
+        self.scene
+            .sky_rotation
+            .as_ref()
+            .map_or(0.0, |r| r.angle(self.t))
+    }
+
+    /// The receiver, when the scene has one.
+    pub fn receiver(&self) -> Option<&Receiver> {
+        self.receiver.as_ref()
+    }
+
+    /// The flux the fields inject into the fiber's mode at `fiber`, ADU
+    /// per frame (Σ F·η over the stars on the chip).
+    fn injected(fields: &[StarField], fiber: Point, mfd: f64) -> f64 {
+        fields
+            .iter()
+            .map(|f| crate::core::coupling::coupled_flux(f, fiber - f.offset, mfd))
+            .sum()
     }
 
     fn star_fluxes(&self) -> Vec<(String, f64)> {
@@ -532,6 +576,7 @@ impl Simulator {
                 position: *pos,
                 origin: (0, 0),
                 field: Array2::<Complex32>::zeros((n, n)),
+                offset: Point::default(),
             })
             .collect();
         let ns = self.substeps;
@@ -564,6 +609,22 @@ impl Simulator {
             self.refs.add_to(&mut image);
         }
         self.detector.apply(&mut image, &mut self.noise);
+        if let Some(o) = &self.scene.science_offset {
+            let d = o.at(self.t, self.scene.sampling);
+            for f in fields.iter_mut() {
+                f.offset = f.offset + d;
+            }
+        }
+        let fiber = self.stage.position();
+        let dt = self.scene.frame_period;
+        let readings = match self.receiver.as_mut() {
+            Some(r) => {
+                let per_s = Self::injected(&fields, fiber, r.params().mfd) / dt;
+                r.integrate(self.t, self.t + dt, per_s)
+            }
+            None => Vec::new(),
+        };
+        let rotation = self.scene.sky_rotation.as_ref();
         let meta = FrameMeta {
             index: self.index,
             t: self.t,
@@ -576,6 +637,9 @@ impl Simulator {
                 "simulator scene {} seed {}",
                 self.scene.name, self.seed
             )),
+            parallactic: rotation.and_then(|r| r.parallactic(self.t)),
+            rotation: rotation.map(|_| self.sky_angle()),
+            receiver: readings,
         };
         self.advance();
         Frame {

@@ -150,8 +150,28 @@ pub(super) const FRAME_KEYS: &[&str] = &[
     "DATE-OBS", "EXPTIME", "SEQTIME", "FRAMENUM", "REFSON", "FIBERX", "FIBERY", "SEED",
 ];
 
+/// The frame layout's keys besides `FRAME_KEYS`: the angles and the
+/// receiver's readings (RECN, then RECk, RECTk, RECEk for k = 1..RECN).
+pub(super) const ANGLE_KEYS: &[&str] = &["PARANG", "ROTANG", "RECN"];
+
+/// The most receiver readings one frame's header holds.
+pub const MAX_READINGS: usize = 999;
+
+/// Whether `name` belongs to the frame layout.
+pub(super) fn is_frame_key(name: &str) -> bool {
+    if FRAME_KEYS.contains(&name) || ANGLE_KEYS.contains(&name) {
+        return true;
+    }
+    let digits = |s: &str| !s.is_empty() && s.len() <= 3 && s.bytes().all(|b| b.is_ascii_digit());
+    ["RECT", "RECE", "REC"]
+        .iter()
+        .any(|p| name.strip_prefix(p).is_some_and(digits))
+}
+
 /// Keys of the field extensions.
-pub(super) const FIELD_KEYS: &[&str] = &["SMFFIELD", "FLUX", "STARX", "STARY", "ORIGX", "ORIGY"];
+pub(super) const FIELD_KEYS: &[&str] = &[
+    "SMFFIELD", "FLUX", "STARX", "STARY", "ORIGX", "ORIGY", "OFFSX", "OFFSY",
+];
 
 /// Structural and tile-compression keys (FITS 4.0 §4.4, §10): never
 /// scene keys.
@@ -251,7 +271,7 @@ pub(super) fn extra_keys(cards: &[Card]) -> Vec<HeaderKey> {
         .iter()
         .filter(|c| {
             !is_structural(&c.name)
-                && !FRAME_KEYS.contains(&c.name.as_str())
+                && !is_frame_key(&c.name)
                 && !FIELD_KEYS.contains(&c.name.as_str())
         })
         .filter_map(|c| {

@@ -7,7 +7,7 @@ use super::keys::{self, HeaderCard, HeaderKey, KeyValue};
 use super::raw::{self, Card, Handle, RawError};
 use super::validate::{self, HduInfo, ReadOptions};
 use super::{FitsError, MIN_FRAME_SIZE};
-use crate::core::frame::{Frame, FrameMeta, Point, StarField};
+use crate::core::frame::{Frame, FrameMeta, Point, Reading, StarField};
 use ndarray::Array2;
 use num_complex::Complex32;
 use std::io::Read;
@@ -559,6 +559,13 @@ impl FitsReader {
         let field = Array2::from_shape_fn((ny, nx), |(y, x)| {
             Complex32::new(data[y * nx + x], data[n + y * nx + x])
         });
+        let offset = Point::new(
+            ctx.f64("OFFSX")?.unwrap_or(0.0),
+            ctx.f64("OFFSY")?.unwrap_or(0.0),
+        );
+        if !(offset.x.is_finite() && offset.y.is_finite()) {
+            return Err(bad("OFFSX/OFFSY must be finite pixel offsets".into()));
+        }
         Ok(StarField {
             name,
             flux,
@@ -566,6 +573,7 @@ impl FitsReader {
             position: Point::new(sx - 1.0, sy - 1.0),
             origin: (ox, oy),
             field,
+            offset,
         })
     }
 }
@@ -926,5 +934,48 @@ fn frame_meta(ctx: &KeyCtx, plane: Option<usize>, ordinal: usize) -> Result<Fram
         fiber,
         seed: ctx.u64("SEED")?,
         source: None,
+        parallactic: ctx.f64("PARANG")?,
+        rotation: ctx.f64("ROTANG")?,
+        receiver: readings(ctx)?,
     })
+}
+
+/// The receiver readings of a frame header: RECN, then RECk, RECTk and
+/// RECEk for each k.
+fn readings(ctx: &KeyCtx) -> Result<Vec<Reading>, FitsError> {
+    let Some(n) = ctx.u64("RECN")? else {
+        return Ok(Vec::new());
+    };
+    if n as usize > keys::MAX_READINGS {
+        let card = keys::find(ctx.cards, "RECN");
+        return Err(FitsError::BadKey {
+            file: ctx.file.into(),
+            hdu: ctx.hdu,
+            key: "RECN".into(),
+            found: card.map_or(String::new(), |c| c.value.clone()),
+            expected: format!("at most {} readings", keys::MAX_READINGS),
+        });
+    }
+    (1..=n)
+        .map(|k| {
+            let get = |p: &str| -> Result<f64, FitsError> {
+                let key = format!("{p}{k}");
+                match ctx.f64(&key)? {
+                    Some(v) if v.is_finite() => Ok(v),
+                    other => Err(FitsError::BadKey {
+                        file: ctx.file.into(),
+                        hdu: ctx.hdu,
+                        key: key.clone(),
+                        found: other.map_or("(missing)".into(), |v| v.to_string()),
+                        expected: format!("a finite number, since RECN = {n}"),
+                    }),
+                }
+            };
+            Ok(Reading {
+                counts: get("REC")?,
+                t: get("RECT")?,
+                exposure: get("RECE")?,
+            })
+        })
+        .collect()
 }

@@ -146,7 +146,7 @@ fn check_extra_key(k: &HeaderKey, seen: &[&str]) -> Result<(), String> {
     if !keys::is_valid_name(&k.name) {
         return Err("a FITS key name has 1 to 8 characters of A-Z, 0-9, '-' and '_'".into());
     }
-    if keys::is_structural(&k.name) || keys::FRAME_KEYS.contains(&k.name.as_str()) {
+    if keys::is_structural(&k.name) || keys::is_frame_key(&k.name) {
         return Err("the name is reserved for the FITS structure or the frame layout".into());
     }
     if seen.contains(&k.name.as_str()) {
@@ -241,10 +241,10 @@ enum LayoutValue {
 /// The frame layout's keys of `frame`, in the order they are written:
 /// DATE-OBS, EXPTIME, SEQTIME, FRAMENUM, then REFSON, FIBERX/FIBERY and
 /// SEED where the frame has them.
-fn layout_keys(frame: &Frame) -> Vec<(&'static str, LayoutValue, &'static str)> {
+fn layout_keys(frame: &Frame) -> Vec<(String, LayoutValue, String)> {
     use LayoutValue::*;
     let m = &frame.meta;
-    let mut out = Vec::with_capacity(8);
+    let mut out: Vec<(&str, LayoutValue, &str)> = Vec::with_capacity(8);
     if let Some(d) = &m.date_obs {
         out.push(("DATE-OBS", Text(d.clone()), "UTC start of the exposure"));
     }
@@ -277,6 +277,46 @@ fn layout_keys(frame: &Frame) -> Vec<(&'static str, LayoutValue, &'static str)> 
     if let Some(s) = m.seed {
         out.push(("SEED", Count(s), "simulator seed"));
     }
+    if let Some(q) = m.parallactic {
+        out.push(("PARANG", Real(q), "parallactic angle (deg)"));
+    }
+    if let Some(r) = m.rotation {
+        out.push((
+            "ROTANG",
+            Real(r),
+            "sky rotation on the detector (deg, +x to +y)",
+        ));
+    }
+    let mut out: Vec<(String, LayoutValue, String)> = out
+        .into_iter()
+        .map(|(k, v, c)| (k.to_string(), v, c.to_string()))
+        .collect();
+    let n = m.receiver.len().min(keys::MAX_READINGS);
+    if n > 0 {
+        out.push((
+            "RECN".into(),
+            Count(n as u64),
+            "receiver readings in this frame".into(),
+        ));
+    }
+    for (k, r) in m.receiver.iter().take(n).enumerate() {
+        let k = k + 1;
+        out.push((
+            format!("REC{k}"),
+            Real(r.counts),
+            format!("receiver reading {k} (counts)"),
+        ));
+        out.push((
+            format!("RECT{k}"),
+            Real(r.t),
+            format!("reading {k} end (s since start)"),
+        ));
+        out.push((
+            format!("RECE{k}"),
+            Real(r.exposure),
+            format!("reading {k} integration (s)"),
+        ));
+    }
     out
 }
 
@@ -288,14 +328,14 @@ pub fn frame_header(frame: &Frame, extra_keys: &[HeaderKey]) -> Vec<HeaderCard> 
     let mut cards: Vec<HeaderCard> = layout_keys(frame)
         .into_iter()
         .map(|(name, v, comment)| HeaderCard {
-            name: name.to_string(),
+            name,
             value: match v {
                 LayoutValue::Real(x) => keys::format_real(x),
                 LayoutValue::Count(n) => n.to_string(),
                 LayoutValue::Logical(b) => keys::format_value(&KeyValue::Bool(b)),
                 LayoutValue::Text(t) => keys::format_value(&KeyValue::Str(t)),
             },
-            comment: comment.to_string(),
+            comment,
         })
         .collect();
     cards.extend(extra_keys.iter().map(HeaderCard::of_key));
@@ -307,6 +347,7 @@ fn write_frame_keys(h: &mut Handle, frame: &Frame, opts: &WriteOptions) -> raw::
         h.put_f64(name, v, keys::shortest_digits(v), comment)
     };
     for (name, v, comment) in layout_keys(frame) {
+        let (name, comment) = (name.as_str(), comment.as_str());
         match v {
             LayoutValue::Real(x) => f64_key(h, name, x, comment)?,
             LayoutValue::Count(n) => h.put_u64(name, n, comment)?,
@@ -354,6 +395,11 @@ fn write_field(h: &mut Handle, f: &StarField) -> raw::RawResult<()> {
         f.origin.1 as u64 + 1,
         "image y of sample [1,1], 1-based",
     )?;
+    if f.offset != crate::core::frame::Point::default() {
+        let (ox, oy) = (f.offset.x, f.offset.y);
+        h.put_f64("OFFSX", ox, digits(ox), "fiber band offset x (px)")?;
+        h.put_f64("OFFSY", oy, digits(oy), "fiber band offset y (px)")?;
+    }
     let mut data: Vec<f32> = Vec::with_capacity(2 * nx * ny);
     data.extend(f.field.iter().map(|c| c.re));
     data.extend(f.field.iter().map(|c| c.im));
