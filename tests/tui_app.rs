@@ -1719,3 +1719,46 @@ fn a_binary_shows_the_companion_separation() {
     let got = line(&mut r).unwrap();
     assert!(got.ends_with("MFD") && !got.contains("λ/D"), "{got}");
 }
+
+/// The hour's scene: the sky's rotation and the maintenance in the panel,
+/// `d` cycling the maintenance (a command to the sequence), `o` asking for
+/// a scan, and the receiver's chart with its own window (`e`).
+#[test]
+fn long_observation_panel_receiver_chart_and_maintenance_keys() {
+    let mut cfg = AcquireConfig::default();
+    cfg.detect.threshold = 300.0;
+    let scene = Scene::preset("long").unwrap();
+    let cl = interactive_loop(scene, 1, cfg).unwrap();
+    let mut r = Rig {
+        cl,
+        app: App::new(Theme::default(), true, RenderMode::HalfBlock),
+        term: Terminal::new(TestBackend::new(W, H)).unwrap(),
+    };
+    r.step(3);
+    r.press(enter());
+    r.step(2);
+    r.press(enter());
+    r.step_until(400, |p| *p == Phase::Holding);
+    // camera → scan: the scan starts at once since the loop holds.
+    let reqs = r.press(key('d'));
+    assert!(
+        matches!(&reqs[..], [Request::Command(Command::SetMaintenance(m))] if m.scan && !m.dither),
+        "{reqs:?}"
+    );
+    r.press(key('o'));
+    r.step(30);
+    let m = &r.app.snapshot.as_ref().unwrap().maintenance;
+    assert!(m.activity.starts_with("scan "), "{}", m.activity);
+    assert!(!r.app.receiver.is_empty());
+    assert_eq!(r.app.receiver_window, 300.0);
+    r.press(key('e'));
+    assert_eq!(r.app.receiver_window, 1800.0);
+    let buf = r.draw();
+    let text = buffer_text(&buf);
+    assert!(text.contains("sky rot "), "{text}");
+    assert!(text.contains("maint    scan · scan "), "{text}");
+    assert!(text.contains(" receiver "), "{text}");
+    assert!(text.contains("· 30 min "), "{text}");
+    insta::assert_snapshot!("long_observation_text", text);
+    insta::assert_snapshot!("long_observation_styles", buffer_style_map(&buf));
+}

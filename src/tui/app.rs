@@ -37,6 +37,9 @@ pub enum Request {
     Save,
 }
 
+/// The receiver chart's windows, seconds.
+pub const RECEIVER_WINDOWS: [f64; 4] = [60.0, 300.0, 1800.0, 3600.0];
+
 /// One chart sample (time in seconds; NaN where unknown).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Sample {
@@ -62,6 +65,11 @@ pub struct App {
     pub history: VecDeque<Sample>,
     /// Seconds of history the charts show.
     pub chart_window: f64,
+    /// The receiver's readings (end time, counts), for its chart.
+    pub receiver: VecDeque<(f64, f64)>,
+    /// Seconds of readings the receiver chart shows (its own window: the
+    /// flux is watched over minutes, the approach over seconds).
+    pub receiver_window: f64,
     /// Mode-field diameter, pixels (MFD units).
     pub mfd: f64,
     /// The candidate under the highlight (index into the snapshot's list)
@@ -175,6 +183,8 @@ impl App {
             stats: Stats::default(),
             history: VecDeque::new(),
             chart_window: 20.0,
+            receiver: VecDeque::new(),
+            receiver_window: 300.0,
             mfd: 9.0,
             highlight: 0,
             highlight_at: None,
@@ -262,6 +272,28 @@ impl App {
         }
         while self.history.len() > Self::HISTORY {
             self.history.pop_front();
+        }
+        // The receiver's readings: a replay that went back drops the later
+        // ones; an hour is kept (the longest window).
+        while self
+            .receiver
+            .back()
+            .is_some_and(|r| r.0 > u.frame.meta.t + u.frame.meta.exptime)
+        {
+            self.receiver.pop_back();
+        }
+        for r in &u.frame.meta.receiver {
+            if r.counts.is_finite() {
+                self.receiver.push_back((r.t, r.counts));
+            }
+        }
+        let newest = self.receiver.back().map_or(0.0, |r| r.0);
+        while self
+            .receiver
+            .front()
+            .is_some_and(|r| r.0 < newest - RECEIVER_WINDOWS[RECEIVER_WINDOWS.len() - 1])
+        {
+            self.receiver.pop_front();
         }
         self.levels = Some(LevelMap::for_image(
             &u.frame.image,
@@ -759,6 +791,30 @@ impl App {
                 Vec::new()
             }
             Action::Save => vec![Request::Save],
+            Action::Maintenance => {
+                let m = self
+                    .snapshot
+                    .as_ref()
+                    .map(|s| s.maintenance.modes)
+                    .unwrap_or_default();
+                cmd(Command::SetMaintenance(m.next()))
+            }
+            Action::ScanNow => cmd(Command::Scan),
+            Action::ReceiverWindow => {
+                let k = RECEIVER_WINDOWS
+                    .iter()
+                    .position(|w| *w == self.receiver_window)
+                    .map_or(0, |k| (k + 1) % RECEIVER_WINDOWS.len());
+                self.receiver_window = RECEIVER_WINDOWS[k];
+                self.push_message(
+                    Level::Info,
+                    format!(
+                        "receiver chart: the last {:.0} min",
+                        self.receiver_window / 60.0
+                    ),
+                );
+                Vec::new()
+            }
             Action::CentreOnTarget => {
                 if self.view.is_some() && self.view == self.centred_view {
                     self.view = None;

@@ -203,6 +203,96 @@ pub fn render_coupling(app: &App, area: Rect, buf: &mut Buffer) {
         .render(area, buf);
 }
 
+/// The receiver chart: its readings over its own window
+/// (`App::receiver_window`, minutes), averaged into at most two points a
+/// column so an hour of 10 Hz readings draws as fast as a minute.
+pub fn render_receiver(app: &App, area: Rect, buf: &mut Buffer) {
+    let s = &app.theme.slots;
+    let Some(&(t1, _)) = app.receiver.back() else {
+        return;
+    };
+    let t0 = t1 - app.receiver_window;
+    let cols = (area.width.max(8) as usize) * 2;
+    let dt = app.receiver_window / cols as f64;
+    let mut pts: Vec<(f64, f64)> = Vec::with_capacity(cols);
+    let (mut sum, mut n, mut bucket) = (0.0, 0usize, None);
+    for &(t, c) in app.receiver.iter().filter(|r| r.0 >= t0) {
+        let b = ((t - t0) / dt).floor() as i64;
+        if bucket.is_some_and(|k| k != b) && n > 0 {
+            let k = bucket.unwrap_or(b) as f64;
+            pts.push((t0 + (k + 0.5) * dt, sum / n as f64));
+            (sum, n) = (0.0, 0);
+        }
+        bucket = Some(b);
+        sum += c;
+        n += 1;
+    }
+    if let Some(k) = bucket
+        && n > 0
+    {
+        pts.push((t0 + (k as f64 + 0.5) * dt, sum / n as f64));
+    }
+    let top = nice_top(pts.iter().map(|p| p.1).fold(0.0f64, f64::max));
+    let last = app.receiver.back().map_or(f64::NAN, |r| r.1);
+    let mut title = vec![Span::styled(
+        format!(" receiver {} ", short(last)),
+        Style::default().fg(s.plot_r_avg),
+    )];
+    if let Some(m) = app.snapshot.as_ref().map(|s| &s.maintenance) {
+        title.push(Span::styled(
+            format!("· {} ", m.modes.name()),
+            Style::default().fg(s.muted),
+        ));
+    }
+    title.push(Span::styled(
+        format!("· {:.0} min ", app.receiver_window / 60.0),
+        Style::default().fg(s.muted),
+    ));
+    let data = vec![
+        Dataset::default()
+            .marker(Marker::Braille)
+            .graph_type(GraphType::Line)
+            .style(Style::default().fg(s.plot_r_avg))
+            .data(&pts),
+    ];
+    let minutes = |t: f64| format!("{:.1} min", t / 60.0);
+    let mut x = Axis::default()
+        .bounds([t0, t1])
+        .style(Style::default().fg(s.muted));
+    if !compact(area) {
+        x = x.labels(vec![
+            Span::raw(minutes(t0.max(0.0))),
+            Span::raw(minutes(t1)),
+        ]);
+    }
+    Chart::new(data)
+        .block(frame(app, area, Line::from(title)))
+        .x_axis(x)
+        .y_axis(
+            Axis::default()
+                .bounds([0.0, top])
+                .style(Style::default().fg(s.muted))
+                .labels(vec![Span::raw("0"), Span::raw(short(top))]),
+        )
+        .legend_position(None)
+        .render(area, buf);
+}
+
+/// Counts in three figures: 950, 1.2k, 3.4M.
+fn short(v: f64) -> String {
+    if !v.is_finite() {
+        return "–".into();
+    }
+    let a = v.abs();
+    if a >= 1e6 {
+        format!("{:.2}M", v / 1e6)
+    } else if a >= 1e3 {
+        format!("{:.1}k", v / 1e3)
+    } else {
+        format!("{v:.0}")
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

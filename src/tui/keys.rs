@@ -65,6 +65,12 @@ pub enum Action {
     Save,
     /// Centre and zoom on the target; again to fit the whole image.
     CentreOnTarget,
+    /// Pointing maintenance: camera → scan → dither → scan+dither.
+    Maintenance,
+    /// Scan the fiber about its offset now.
+    ScanNow,
+    /// The receiver chart's time window: 1, 5, 30, 60 minutes.
+    ReceiverWindow,
 }
 
 /// One key: a code and whether Ctrl is held (Shift is carried by the
@@ -311,6 +317,30 @@ pub const KEYS: &[Binding] = &[
         "start/stop the alignment loop",
         W::Loop,
         true,
+    ),
+    row(
+        &[ch('d')],
+        A::Maintenance,
+        "maintenance",
+        "pointing maintenance: camera / scan / dither / scan+dither",
+        W::Loop,
+        false,
+    ),
+    row(
+        &[ch('o')],
+        A::ScanNow,
+        "scan",
+        "scan the fiber for the coupling optimum now (holding, scan on)",
+        W::Loop,
+        false,
+    ),
+    row(
+        &[ch('e')],
+        A::ReceiverWindow,
+        "receiver",
+        "receiver chart window: 1 / 5 / 30 / 60 min",
+        W::Always,
+        false,
     ),
     row(
         &[ch('x')],

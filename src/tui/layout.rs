@@ -30,22 +30,31 @@ pub struct Areas {
     pub panel: Rect,
     pub separation: Rect,
     pub coupling: Rect,
+    /// The receiver's chart, when the run has a receiver.
+    pub receiver: Option<Rect>,
     pub footer: Rect,
 }
 
 /// Split the screen (`None` when it is too small).
 pub fn areas(area: Rect) -> Option<Areas> {
+    areas_with(area, false)
+}
+
+/// Split the screen, with a third chart for the receiver when `receiver`.
+pub fn areas_with(area: Rect, receiver: bool) -> Option<Areas> {
     if area.width < MIN_SIZE.0 || area.height < MIN_SIZE.1 {
         return None;
     }
     let [body, footer] = Layout::vertical([Constraint::Min(1), Constraint::Length(2)]).areas(area);
     let [image, side] =
         Layout::horizontal([Constraint::Min(1), Constraint::Length(SIDE_WIDTH)]).areas(body);
-    let chart_h = ((side.height as i32 - 19).max(10) / 2) as u16;
-    let [panel, separation, coupling] = Layout::vertical([
+    let charts = if receiver { 3 } else { 2 };
+    let chart_h = ((side.height as i32 - 19).max(10) / charts) as u16;
+    let [panel, separation, coupling, rx] = Layout::vertical([
         Constraint::Min(panel::STATUS_LINES + 3),
         Constraint::Length(chart_h),
         Constraint::Length(chart_h),
+        Constraint::Length(if receiver { chart_h } else { 0 }),
     ])
     .areas(side);
     Some(Areas {
@@ -53,6 +62,7 @@ pub fn areas(area: Rect) -> Option<Areas> {
         panel,
         separation,
         coupling,
+        receiver: receiver.then_some(rx),
         footer,
     })
 }
@@ -65,7 +75,7 @@ pub fn draw(app: &mut App, f: &mut Frame) {
 
 /// Draw the whole interface into `buf` over `area`.
 pub fn draw_buffer(app: &mut App, area: Rect, buf: &mut Buffer) {
-    let Some(a) = areas(area) else {
+    let Some(a) = areas_with(area, !app.receiver.is_empty()) else {
         too_small(app, area, buf);
         app.image_map = None;
         return;
@@ -74,6 +84,9 @@ pub fn draw_buffer(app: &mut App, area: Rect, buf: &mut Buffer) {
     panel::render(app, a.panel, buf);
     charts::render_separation(app, a.separation, buf);
     charts::render_coupling(app, a.coupling, buf);
+    if let Some(r) = a.receiver {
+        charts::render_receiver(app, r, buf);
+    }
     footer(app, a.footer, buf);
     if app.show_log {
         log_pane(app, area, buf);

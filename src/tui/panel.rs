@@ -198,7 +198,29 @@ pub fn render(app: &App, area: Rect, buf: &mut Buffer) {
             ),
             Style::default().fg(s.plot_r),
         ));
+        let rot = g(|r| r.rotation);
+        if rot.is_finite() {
+            lines.push(kv("sky rot", format!("{rot:.2}°"), text));
+        }
         if crate::tui::keys::When::Loop.applies(&phase) {
+            let m = &sn.maintenance;
+            let doing = if m.activity == "idle" {
+                m.modes.name().to_string()
+            } else {
+                format!("{} · {}", m.modes.name(), m.activity)
+            };
+            lines.push(kv("maint", doing, text));
+            if m.modes != Default::default() || m.offset != Default::default() {
+                lines.push(kv(
+                    "offset",
+                    format!("({:.2}, {:.2}) px", m.offset.x, m.offset.y),
+                    text,
+                ));
+            }
+            if let Some(r) = m.last_reading {
+                let level = m.level.map_or(String::new(), |l| format!(" · {l:.3e}/s"));
+                lines.push(kv("receiver", format!("{:.3e}{level}", r.counts), text));
+            }
             let title = match sn.tracked_by_measurement {
                 Some(true) => "references (measured)",
                 Some(false) => "references (predicted)",
