@@ -107,7 +107,18 @@ fn angles_offsets_and_readings_survive_a_fits_file() {
         sim.advance();
     }
     let frame = sim.step();
-    assert!(frame.meta.receiver.len() >= 2);
+    // The frames skipped (advanced without rendering) left no burst of
+    // empty readings: the 50 ms frame holds the 20 ms readings that end in
+    // it, the first one started with the frame.
+    let n = frame.meta.receiver.len();
+    assert!((2..=3).contains(&n), "{n} readings");
+    assert!(
+        frame
+            .meta
+            .receiver
+            .iter()
+            .all(|r| r.exposure <= 0.02 + 1e-9)
+    );
     assert!(frame.fields[0].offset.x > 1.8);
     let path = dir.path().join("f.fits");
     write_frame(&path, &frame, &WriteOptions::default()).expect("written");
@@ -304,6 +315,31 @@ fn bad_settings_are_refused_by_name() {
     assert_eq!(
         "wobble".parse::<Modes>(),
         Err("bad maintenance 'wobble': expected camera, scan, dither or scan+dither".into())
+    );
+    let err = Scene::from_toml_str("frame_period = 1.0\n[receiver]\nrate = 5000.0\n")
+        .expect_err("too many readings")
+        .to_string();
+    assert_eq!(
+        err,
+        "scene field `receiver.rate`: 5000 readings a second give 5000 a frame of 1 s; at most 999"
+    );
+    let mut wide = AcquireConfig::default();
+    wide.maintain.scan.radius = 1.5;
+    let err = smfcouple::core::acquire::Acquisition::new(wide).expect_err("radius");
+    assert_eq!(
+        err.to_string(),
+        "acquisition setting 'maintain.scan.radius' is 1.5: a radius under 1.2 × lock_radius (its steps must keep the lock)"
+    );
+    let err = smfcouple::commands::headless::build(&smfcouple::commands::headless::Args {
+        maintenance: DITHER,
+        ..Default::default()
+    })
+    .err()
+    .expect("no receiver")
+    .to_string();
+    assert_eq!(
+        err,
+        "--maintenance dither steers by the receiver's readings, and scene single has none: add a [receiver] to it or give --receiver-snr"
     );
     // A scan asked for before the loop holds is refused, not queued.
     let mut acq = smfcouple::core::acquire::Acquisition::new(AcquireConfig {

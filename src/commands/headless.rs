@@ -50,8 +50,10 @@ pub struct Args {
     #[arg(long, value_name = "SECONDS")]
     pub duration: Option<f64>,
     /// Pointing maintenance once holding: camera (hold the camera's target
-    /// point), scan (Gaussian fit of the receiver's flux over a grid of
-    /// offsets), dither (circular modulation and lock-in), or scan+dither.
+    /// point), scan (a Gaussian fitted to the receiver's flux over a spiral
+    /// or grid of offsets), dither (circular modulation and lock-in), or
+    /// scan+dither. Scan and dither need a receiver (the scene's, or
+    /// --receiver-snr).
     #[arg(long, default_value = "camera", value_parser = parse_modes)]
     pub maintenance: crate::core::maintain::Modes,
     /// Give the scene a receiver (if it has none) whose readings have this
@@ -335,6 +337,13 @@ pub fn build(a: &Args) -> anyhow::Result<ClosedLoop> {
         );
         scene.set_frame_period(p);
     }
+    let m = a.maintenance;
+    anyhow::ensure!(
+        scene.receiver.is_some() || !(m.scan || m.dither),
+        "--maintenance {} steers by the receiver's readings, and scene {} has none: add a [receiver] to it or give --receiver-snr",
+        m.name(),
+        scene.name
+    );
     Ok(ClosedLoop::new(scene, a.seed, config(a), script(a))?)
 }
 

@@ -483,6 +483,22 @@ impl Acquisition {
                 expected,
             });
         }
+        // A scan's steps (up to 2.5 × its radius, the last point to the
+        // fitted peak) and the modulation must stay inside the distance at
+        // which holding is given up, or maintenance would break the lock.
+        let m = &cfg.maintain;
+        check(
+            2.5 * m.scan.radius < 3.0 * cfg.lock_radius,
+            "maintain.scan.radius",
+            m.scan.radius,
+            "a radius under 1.2 × lock_radius (its steps must keep the lock)",
+        )?;
+        check(
+            m.dither.radius < cfg.lock_radius,
+            "maintain.dither.radius",
+            m.dither.radius,
+            "a radius under lock_radius",
+        )?;
         let maint = Maintainer::new(cfg.maintain.clone(), cfg.mfd);
         let snapshot = Snapshot {
             frame: 0,
@@ -834,6 +850,8 @@ impl Acquisition {
                 if self.is_closed_loop() && self.velocity != Point::default() {
                     self.stop(&mut fx);
                 }
+                // Its receiver readings still count.
+                self.maintain(frame, &mut fx);
                 self.update_snapshot(frame, 0);
                 return fx;
             }
@@ -1244,6 +1262,9 @@ impl Acquisition {
         // The setpoint: the camera's target point plus the maintenance's
         // offset (and its scan point or modulation while holding).
         let t = self.last_t.unwrap_or(0.0);
+        if let Some(m) = self.maint.tick(t) {
+            fx.push(info(&m));
+        }
         let error = aim + self.maint.setpoint(t) - fiber;
         let v = self.pi.update(error, dt);
         self.velocity = v;

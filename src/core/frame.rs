@@ -76,15 +76,21 @@ pub struct FrameMeta {
     pub seed: Option<u64>,
     /// Where the frame came from (file and HDU), for messages.
     pub source: Option<String>,
-    /// The target's parallactic angle at mid-exposure, degrees (PARANG).
+    /// The target's parallactic angle at the exposure's start, degrees
+    /// (PARANG).
     pub parallactic: Option<f64>,
-    /// How far the sky has turned on the detector since the start, degrees
-    /// from +x towards +y (ROTANG).
+    /// How far the sky has turned on the detector since the sequence's
+    /// start, at the exposure's start, degrees from +x towards +y
+    /// (ROTANG).
     pub rotation: Option<f64>,
     /// Receiver readings that ended during this frame's exposure, oldest
     /// first (RECN, RECk, RECTk, RECEk).
     pub receiver: Vec<Reading>,
 }
+
+/// The most receiver readings one frame carries (and its FITS header
+/// holds: RECk for k up to 999).
+pub const MAX_READINGS: usize = 999;
 
 /// One reading of the receiver that monitors the flux injected into the
 /// science fiber (a photodiode or a spectrograph's exposure meter).

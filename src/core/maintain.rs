@@ -12,9 +12,10 @@
 //!   the current one, the receiver averaged at each, a 2-D Gaussian fitted
 //!   to flux against the fiber's measured position (a weighted least-squares
 //!   quadratic in ln F), the offset moved to its peak; repeated while the
-//!   peak moves by more than half the scan radius. It runs on the first
-//!   lock, on demand, and when the receiver's level falls by a set fraction
-//!   below the level after the last scan.
+//!   peak moves by more than half the scan radius (a series that does not
+//!   settle keeps the mean of its later fits). It runs on the first
+//!   lock, on demand, when the receiver's level falls by a set fraction
+//!   below the level after the last scan, and at a set interval.
 //! - `dither`: a small circular modulation of the fiber about the offset
 //!   and lock-in demodulation of the receiver's flux against the fiber's
 //!   measured displacement (which carries the loop's own lag and damping):
@@ -121,6 +122,10 @@ pub struct ScanConfig {
     /// Scan again when the receiver's level falls this fraction below the
     /// level after the last scan (0: never).
     pub drop: f64,
+    /// Scan again this long after the last scan ended whatever the level
+    /// says, seconds (0: never): a slow drift the level hides in its
+    /// noise, or a scan that settled on a poor point, does not last.
+    pub interval: f64,
     /// Time constant of the receiver's level, seconds; the level after a
     /// scan is its mean over this time.
     pub monitor_time: f64,
@@ -134,10 +139,11 @@ impl Default for ScanConfig {
             pattern: Pattern::Spiral,
             points: 12,
             radius: 0.8,
-            dwell: 1.5,
+            dwell: 2.5,
             settle: 0.3,
             on_lock: true,
-            drop: 0.05,
+            drop: 0.03,
+            interval: 300.0,
             monitor_time: 30.0,
             iterations: 4,
         }
@@ -232,10 +238,22 @@ impl MaintainConfig {
                 "a fraction from 0 to 1",
             ),
             (
+                "maintain.scan.iterations",
+                s.iterations as f64,
+                (2..=20).contains(&s.iterations),
+                "2 to 20 scans in a series (a move is confirmed by the next scan)",
+            ),
+            (
                 "maintain.scan.monitor_time",
                 s.monitor_time,
                 pos(s.monitor_time),
                 "a positive time in seconds",
+            ),
+            (
+                "maintain.scan.interval",
+                s.interval,
+                s.interval.is_finite() && s.interval >= 0.0,
+                "a time in seconds, 0 (never) or more",
             ),
             (
                 "maintain.dither.radius",
@@ -412,6 +430,8 @@ struct Scan {
     iteration: usize,
     /// The centres of this series of scans and the flux measured at each.
     history: Vec<(Point, f64)>,
+    /// The peaks this series' scans fitted.
+    peaks: Vec<Point>,
 }
 
 /// EWMA moments for the lock-in.
@@ -438,10 +458,20 @@ pub struct Maintainer {
     /// Fiber − camera target point of recent frames, and the target's
     /// core brightness on the camera: (t, position, brightness).
     recent: VecDeque<(f64, Point, f64)>,
+    /// The receiver's rate, time-averaged (shown), counts per second.
     level: Option<f64>,
-    /// (sum, weight) of the level since the last scan ended, and when.
+    /// The same of the flux the alignment is judged by (normalized when
+    /// `normalize`), since the hold began: what the drop trigger watches.
+    watch: Option<f64>,
+    /// (sum, weight) of the judged flux since the last scan ended, and
+    /// when it ended.
     after_scan: Option<(f64, f64, f64)>,
+    /// The judged flux's level after the last scan.
     reference: Option<f64>,
+    /// When the last reading came (the dither waits for readings).
+    last_reading_t: Option<f64>,
+    /// When the last scan series ended.
+    last_scan_end: Option<f64>,
     moments: Moments,
     /// Time of the dither's first reading in this hold.
     dither_since: Option<f64>,
@@ -461,8 +491,11 @@ impl Maintainer {
             scans: 0,
             recent: VecDeque::new(),
             level: None,
+            watch: None,
             after_scan: None,
             reference: None,
+            last_reading_t: None,
+            last_scan_end: None,
             moments: Moments::default(),
             dither_since: None,
             holding: false,
@@ -525,10 +558,37 @@ impl Maintainer {
         if let Some(s) = &self.scan {
             return s.centre + s.points[s.k];
         }
-        if self.cfg.modes.dither {
+        if self.cfg.modes.dither && self.readings_coming(t) {
             return self.offset + self.modulation(t);
         }
         self.offset
+    }
+
+    /// Whether readings arrive: one within the last two seconds, or within
+    /// two of their own exposures (without them a modulation would cost
+    /// coupling for nothing).
+    fn readings_coming(&self, t: f64) -> bool {
+        match (self.last_reading_t, self.last_reading) {
+            (Some(tr), Some(r)) => t - tr <= 2.0f64.max(2.0 * r.exposure),
+            _ => false,
+        }
+    }
+
+    /// The scan's clock at `t`, before the setpoint is read for this
+    /// frame: the next point once the dwell is over, the fit after the
+    /// last. Returns the scan's result when it ends.
+    pub fn tick(&mut self, t: f64) -> Option<String> {
+        self.now = t;
+        if let Some(s) = self.scan.as_mut()
+            && t - s.t_point >= self.cfg.scan.dwell * (1.0 - 1e-9)
+        {
+            s.k += 1;
+            s.t_point = t;
+            if s.k == s.points.len() {
+                return Some(self.finish_scan());
+            }
+        }
+        None
     }
 
     fn modulation(&self, t: f64) -> Point {
@@ -558,9 +618,13 @@ impl Maintainer {
                 self.abort_scan();
                 self.moments = Moments::default();
                 self.dither_since = None;
-            } else if self.cfg.modes.scan && self.cfg.scan.on_lock && !self.ever_held {
-                self.start_scan(self.offset, 0);
-                news = Some("holding: scanning for the coupling optimum".into());
+            } else {
+                // The level before the hold saw the fiber off the star.
+                self.watch = None;
+                if self.cfg.modes.scan && self.cfg.scan.on_lock && !self.ever_held {
+                    self.start_scan(self.offset, 0);
+                    news = Some("holding: scanning for the coupling optimum".into());
+                }
             }
             self.ever_held |= holding;
         }
@@ -568,15 +632,6 @@ impl Maintainer {
             self.recent.push_back((t, p, b));
             while self.recent.len() > 1 && self.recent.front().is_some_and(|f| f.0 < t - 5.0) {
                 self.recent.pop_front();
-            }
-        }
-        if let Some(s) = self.scan.as_mut()
-            && t - s.t_point >= self.cfg.scan.dwell * (1.0 - 1e-9)
-        {
-            s.k += 1;
-            s.t_point = t;
-            if s.k == s.points.len() {
-                news = Some(self.finish_scan());
             }
         }
         news
@@ -604,6 +659,7 @@ impl Maintainer {
     /// A receiver reading. Returns a message when a scan is triggered.
     pub fn reading(&mut self, r: Reading) -> Option<String> {
         self.last_reading = Some(r);
+        self.last_reading_t = Some(r.t);
         if !(r.exposure > 0.0 && r.counts.is_finite()) {
             return None;
         }
@@ -616,15 +672,14 @@ impl Maintainer {
             Some(_) if self.cfg.normalize => return None,
             _ => rate,
         };
-        // The level: an EWMA of the rate in seconds.
+        // The levels: EWMAs in seconds.
         let a = 1.0 - (-r.exposure / self.cfg.scan.monitor_time).exp();
-        self.level = Some(match self.level {
-            Some(l) => l + a * (rate - l),
-            None => rate,
-        });
+        let ewma = |old: Option<f64>, v: f64| Some(old.map_or(v, |l| l + a * (v - l)));
+        self.level = ewma(self.level, rate);
         if !self.holding {
             return None;
         }
+        self.watch = ewma(self.watch, flux);
         let pos = during.map(|d| d.0);
         if let Some(s) = self.scan.as_mut() {
             let start = s.t_point + self.cfg.scan.settle;
@@ -642,22 +697,35 @@ impl Maintainer {
         }
         let mut news = None;
         if let Some((sum, w, t_end)) = self.after_scan.as_mut() {
-            *sum += rate * r.exposure;
+            *sum += flux * r.exposure;
             *w += r.exposure;
             if r.t - *t_end >= self.cfg.scan.monitor_time {
-                self.reference = Some(*sum / *w);
+                let reference = *sum / *w;
+                self.reference = Some(reference);
+                // The watched level restarts from it: the scan's own dip
+                // is not a drop.
+                self.watch = Some(reference);
                 self.after_scan = None;
             }
         } else if self.cfg.modes.scan
+            && self.cfg.scan.interval > 0.0
+            && self
+                .last_scan_end
+                .is_some_and(|t| r.t - t >= self.cfg.scan.interval)
+        {
+            self.start_scan(self.offset, 0);
+            return Some(format!(
+                "{:.0} s since the last scan: scanning",
+                self.cfg.scan.interval
+            ));
+        } else if self.cfg.modes.scan
             && self.cfg.scan.drop > 0.0
-            && let (Some(l), Some(rf)) = (self.level, self.reference)
+            && let (Some(l), Some(rf)) = (self.watch, self.reference)
             && l < (1.0 - self.cfg.scan.drop) * rf
         {
             news = Some(format!(
-                "receiver level {:.0} is {:.0}% below the {:.0} after the last scan: scanning",
-                l,
-                100.0 * (1.0 - l / rf),
-                rf
+                "receiver level {:.0}% below its level after the last scan: scanning",
+                100.0 * (1.0 - l / rf)
             ));
             self.start_scan(self.offset, 0);
             return news;
@@ -722,10 +790,15 @@ impl Maintainer {
     }
 
     fn start_scan(&mut self, centre: Point, iteration: usize) {
-        self.start_series(centre, iteration, Vec::new());
+        self.start_series(centre, iteration, (Vec::new(), Vec::new()));
     }
 
-    fn start_series(&mut self, centre: Point, iteration: usize, history: Vec<(Point, f64)>) {
+    fn start_series(
+        &mut self,
+        centre: Point,
+        iteration: usize,
+        (history, peaks): (Vec<(Point, f64)>, Vec<Point>),
+    ) {
         let points = pattern(&self.cfg.scan);
         self.scan = Some(Scan {
             centre,
@@ -735,6 +808,7 @@ impl Maintainer {
             t_point: self.now,
             iteration,
             history,
+            peaks,
         });
         self.after_scan = None;
     }
@@ -757,6 +831,19 @@ impl Maintainer {
             .filter(|e| e.2 > 0)
             .map(|e| (e.1 * (1.0 / e.2 as f64), e.0 / e.2 as f64))
             .collect();
+        if samples.len() < s.points.len() / 2 {
+            // No receiver, or one too slow for the dwell: nothing to fit.
+            self.offset = s.history.first().map_or(s.centre, |h| h.0);
+            self.last_scan_end = Some(self.now);
+            return format!(
+                "scan failed: readings at {} of {} points (a receiver whose readings fit in {:.1} s is needed); offset kept at ({:.2}, {:.2}) px",
+                samples.len(),
+                s.points.len(),
+                self.cfg.scan.dwell - self.cfg.scan.settle,
+                self.offset.x,
+                self.offset.y
+            );
+        }
         let best = samples
             .iter()
             .max_by(|a, b| a.1.total_cmp(&b.1))
@@ -782,32 +869,39 @@ impl Maintainer {
         };
         let peak = self.clamp(peak);
         self.scans += 1;
+        s.peaks.push(peak);
         let moved = (peak - s.centre).norm();
         if moved > 0.5 * r {
             if s.iteration + 1 < self.cfg.scan.iterations {
                 self.offset = peak;
                 let it = s.iteration + 1;
-                self.start_series(peak, it, s.history);
+                self.start_series(peak, it, (s.history, s.peaks));
                 return format!(
                     "scan {}: peak moved {moved:.2} px ({how}); scanning again about it",
                     self.scans
                 );
             }
-            // Still moving after the last scan of the series: the fits are
-            // not to be trusted; the centre that measured best is kept.
-            self.offset = s
-                .history
-                .iter()
-                .max_by(|a, b| a.1.total_cmp(&b.1))
-                .map_or(s.centre, |h| h.0);
+            // Still moving after the last scan of the series: the fits
+            // scatter about the optimum by more than the pattern's radius;
+            // their mean (the first left out, it came from afar) is kept.
+            let later = &s.peaks[1.min(s.peaks.len() - 1)..];
+            let mean =
+                later.iter().fold(Point::default(), |a, p| a + *p) * (1.0 / later.len() as f64);
+            self.offset = self.clamp(mean);
             self.after_scan = Some((0.0, 0.0, self.now));
+            self.last_scan_end = Some(self.now);
             return format!(
-                "scan {}: the peak did not settle in {} scans; offset ({:.2}, {:.2}) px, the centre that coupled best",
-                self.scans, self.cfg.scan.iterations, self.offset.x, self.offset.y
+                "scan {}: the peak did not settle in {} scans; offset ({:.2}, {:.2}) px, the mean of the last {} fits",
+                self.scans,
+                self.cfg.scan.iterations,
+                self.offset.x,
+                self.offset.y,
+                later.len()
             );
         }
         self.offset = peak;
         self.after_scan = Some((0.0, 0.0, self.now));
+        self.last_scan_end = Some(self.now);
         format!(
             "scan {}: offset ({:.2}, {:.2}) px from the camera's target point ({how})",
             self.scans, self.offset.x, self.offset.y
@@ -910,6 +1004,7 @@ mod tests {
         let dt = 0.05;
         for k in 0..(seconds / dt) as usize {
             let t = k as f64 * dt;
+            m.tick(t);
             let p = m.setpoint(t);
             m.frame(t, true, Some((p, 1.0)));
             let f = 1e4 * (-4.0 * (p - optimum).norm().powi(2) / 81.0).exp();
@@ -931,7 +1026,7 @@ mod tests {
                 dither: false,
             },
             opt,
-            40.0,
+            150.0,
         );
         assert!(s.offset().dist(opt) < 0.05, "scan: {:?}", s.offset());
         let d = run(
@@ -945,5 +1040,36 @@ mod tests {
         assert!(d.offset().dist(opt) < 0.1, "dither: {:?}", d.offset());
         let c = run(Modes::default(), opt, 20.0);
         assert_eq!(c.offset(), Point::default());
+    }
+
+    #[test]
+    fn without_readings_nothing_moves_for_nothing() {
+        // No receiver: the dither does not modulate, a scan fails and
+        // keeps the offset, and no reference is set.
+        let cfg = MaintainConfig {
+            modes: Modes {
+                scan: true,
+                dither: true,
+            },
+            ..MaintainConfig::default()
+        };
+        let mut m = Maintainer::new(cfg, 9.0);
+        let mut said = Vec::new();
+        for k in 0..800 {
+            let t = k as f64 * 0.05;
+            said.extend(m.tick(t));
+            let p = m.setpoint(t);
+            if !m.scanning() {
+                assert_eq!(p, Point::default(), "t {t}");
+            }
+            said.extend(m.frame(t, true, Some((p, 1.0))));
+        }
+        assert!(
+            said.iter()
+                .any(|s| s.starts_with("scan failed: readings at 0 of 12 points")),
+            "{said:?}"
+        );
+        assert_eq!(m.offset(), Point::default());
+        assert!(m.view().reference.is_none());
     }
 }

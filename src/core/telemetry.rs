@@ -54,7 +54,8 @@ pub struct TelemetryRow {
     pub injected: f64,
     /// The companion's injected flux over the target's (NaN: single star).
     pub contamination: f64,
-    /// The receiver's last reading in this frame, counts (NaN: none).
+    /// The mean of the receiver's readings that ended in this frame,
+    /// counts (NaN: none).
     pub receiver: f64,
     /// Pointing maintenance: the offset from the camera's target point,
     /// pixels, and what it is doing.
@@ -187,7 +188,12 @@ impl Telemetry {
             rotation: frame.meta.rotation.unwrap_or(nan),
             injected,
             contamination,
-            receiver: frame.meta.receiver.last().map_or(nan, |r| r.counts),
+            receiver: if frame.meta.receiver.is_empty() {
+                nan
+            } else {
+                frame.meta.receiver.iter().map(|r| r.counts).sum::<f64>()
+                    / frame.meta.receiver.len() as f64
+            },
             offset_x: m.offset.x,
             offset_y: m.offset.y,
             maintenance: m.activity.clone(),
@@ -229,8 +235,8 @@ pub struct Summary {
     pub frames_dropped: u64,
     /// Mean per-frame R from the first lock on.
     pub r_mean_after_lock: f64,
-    /// The least 10-frame mean of R from the first lock on (the paper's
-    /// smoothed R).
+    /// The least 10-frame mean of R over frames from the first lock on
+    /// (the paper's smoothed R).
     pub r_min_after_lock: f64,
     /// The least single-frame R from the first lock on.
     pub r_min_frame_after_lock: f64,
@@ -295,6 +301,7 @@ pub struct SummaryBuilder {
     contamination_after: Running,
     lock_lost: usize,
     was_holding: bool,
+    rows_since_lock: usize,
 }
 
 /// Rows the final figures are taken over.
@@ -308,8 +315,12 @@ impl SummaryBuilder {
         }
         let holding = r.state == "holding";
         if self.locked.is_some() {
+            self.rows_since_lock += 1;
             self.r_after.push(r.r);
-            self.r_avg_after.push(r.r_avg10);
+            // The 10-frame mean once it holds only frames from the lock on.
+            if self.rows_since_lock >= 10 {
+                self.r_avg_after.push(r.r_avg10);
+            }
             self.receiver_after.push(r.receiver);
             self.contamination_after.push(r.contamination);
             if self.was_holding && !holding {

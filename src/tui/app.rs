@@ -154,6 +154,8 @@ pub struct App {
 impl App {
     /// History kept for the charts.
     pub const HISTORY: usize = 1200;
+    /// Receiver readings kept for its chart at most (an hour at 50 Hz).
+    pub const RECEIVER_KEPT: usize = 180_000;
     /// Messages kept.
     pub const MESSAGES: usize = 8;
 
@@ -288,10 +290,11 @@ impl App {
             }
         }
         let newest = self.receiver.back().map_or(0.0, |r| r.0);
-        while self
-            .receiver
-            .front()
-            .is_some_and(|r| r.0 < newest - RECEIVER_WINDOWS[RECEIVER_WINDOWS.len() - 1])
+        while self.receiver.len() > Self::RECEIVER_KEPT
+            || self
+                .receiver
+                .front()
+                .is_some_and(|r| r.0 < newest - RECEIVER_WINDOWS[RECEIVER_WINDOWS.len() - 1])
         {
             self.receiver.pop_front();
         }

@@ -112,6 +112,14 @@ impl Receiver {
         let mut out = Vec::new();
         let rate = self.params.rate;
         let e_rate = injected.max(0.0) * self.throughput;
+        if t0 > (self.index + 1) as f64 / rate + 1e-9 {
+            // Time went on without this receiver (frames advanced without
+            // being rendered): the reading under way is dropped and the
+            // next starts now, rather than a burst of empty ones.
+            self.index = (t0 * rate).floor() as u64;
+            self.start = t0;
+            self.signal = 0.0;
+        }
         let mut t = t0.max(self.start);
         loop {
             let end = (self.index + 1) as f64 / rate;

@@ -89,11 +89,13 @@ pub struct SkyRotation {
 }
 
 impl Default for SkyRotation {
+    /// A fixed rate of zero about the default frame's centre: a scene
+    /// gives its rate or its `[sky_rotation.site]`.
     fn default() -> Self {
         Self {
             centre: Point::new(128.0, 128.0),
             rate: 0.0,
-            site: Some(Site::default()),
+            site: None,
             residual: 1.0,
         }
     }

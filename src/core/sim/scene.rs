@@ -909,6 +909,18 @@ impl Scene {
                     ),
                 ));
             }
+            let per_frame = rc.rate * self.frame_period;
+            if per_frame > crate::core::frame::MAX_READINGS as f64 {
+                return Err(invalid(
+                    "receiver.rate",
+                    format!(
+                        "{} readings a second give {per_frame:.0} a frame of {} s; at most {}",
+                        rc.rate,
+                        self.frame_period,
+                        crate::core::frame::MAX_READINGS
+                    ),
+                ));
+            }
             pos("receiver.mfd", rc.mfd)?;
             nonneg("receiver.throughput", rc.throughput)?;
             nonneg("receiver.background", rc.background)?;

@@ -497,7 +497,10 @@ mod tests {
             refraction: Some(Default::default()),
             ..Default::default()
         });
-        full.sky_rotation = Some(Default::default());
+        full.sky_rotation = Some(crate::core::sim::rotation::SkyRotation {
+            site: Some(Default::default()),
+            ..Default::default()
+        });
         full.science_offset = Some(Default::default());
         full.receiver = Some(crate::core::sim::receiver::ReceiverParams {
             snr: Some(10.0),
@@ -547,7 +550,10 @@ mod tests {
         assert_eq!(scene.turbulence.exposure_step, Some(0.0125));
         let bands = scene.bands.expect("bands switched on");
         assert_eq!(bands.refraction, Some(Default::default()));
-        assert_eq!(scene.sky_rotation, Some(Default::default()));
+        assert_eq!(
+            scene.sky_rotation.and_then(|r| r.site),
+            Some(crate::core::sim::rotation::Site::default())
+        );
         assert_eq!(scene.science_offset, Some(Default::default()));
         let rc = scene.receiver.expect("receiver switched on");
         assert_eq!(rc.snr, Some(10.0));

@@ -154,8 +154,7 @@ pub(super) const FRAME_KEYS: &[&str] = &[
 /// receiver's readings (RECN, then RECk, RECTk, RECEk for k = 1..RECN).
 pub(super) const ANGLE_KEYS: &[&str] = &["PARANG", "ROTANG", "RECN"];
 
-/// The most receiver readings one frame's header holds.
-pub const MAX_READINGS: usize = 999;
+pub(super) use crate::core::frame::MAX_READINGS;
 
 /// Whether `name` belongs to the frame layout.
 pub(super) fn is_frame_key(name: &str) -> bool {
