@@ -356,3 +356,48 @@ fn bad_settings_are_refused_by_name() {
         "{fx:?}"
     );
 }
+
+#[test]
+fn the_safety_rules_hold_while_scanning() {
+    // A scan under way when the stage link drops: no motion is commanded,
+    // the scan stops (the offset stays), and the loop resumes on the link's
+    // return; no commanded speed ever exceeds the stage's limit.
+    let scene = long("long");
+    let vmax = scene.stage.max_speed;
+    let mut cfg = AcquireConfig::default();
+    cfg.maintain.modes = SCAN;
+    let mut cl = ClosedLoop::new(scene, 1, cfg, Script::default()).expect("loop");
+    let mut rows = cl.run(200);
+    let m = &cl.acq.snapshot().maintenance;
+    assert!(m.activity.starts_with("scan "), "{}", m.activity);
+    let fx = cl.command(Command::StageLinkDown("test".into()));
+    assert!(
+        fx.iter()
+            .all(|e| !matches!(e, smfcouple::core::acquire::Effect::SetVelocity(_)))
+    );
+    for _ in 0..5 {
+        let (_, row) = cl.step();
+        assert!(
+            cl.last_effects
+                .iter()
+                .all(|e| !matches!(e, smfcouple::core::acquire::Effect::SetVelocity(_))),
+            "frame {}",
+            row.frame
+        );
+        assert_eq!(row.state, "safe");
+        rows.push(row);
+    }
+    assert_eq!(cl.acq.snapshot().maintenance.activity, "idle");
+    cl.command(Command::StageLinkUp);
+    rows.extend(cl.run(400));
+    assert_eq!(rows.last().map(|r| r.state.as_str()), Some("holding"));
+    for r in &rows {
+        assert!(
+            r.vx.hypot(r.vy) <= vmax * (1.0 + 1e-9),
+            "frame {}: {} {}",
+            r.frame,
+            r.vx,
+            r.vy
+        );
+    }
+}
