@@ -2,6 +2,11 @@
 //! (`SMFCOUPLE_VERSION`), when it is built from the project's own work
 //! tree; otherwise the version is the package's alone.
 
+#![allow(
+    clippy::print_stdout,
+    reason = "a build script speaks to cargo on stdout"
+)]
+
 use std::process::Command;
 
 fn git(args: &[&str]) -> Option<String> {
@@ -28,14 +33,33 @@ fn main() {
         Some(c) => {
             // Rebuild when HEAD moves: a new commit or another branch.
             if let Some(dir) = git(&["rev-parse", "--git-dir"]) {
-                println!("cargo:rerun-if-changed={dir}/HEAD");
+                let head = format!("{dir}/HEAD");
+                if std::path::Path::new(&head).exists() {
+                    println!("cargo:rerun-if-changed={head}");
+                }
             }
+            // Only files that exist: cargo reruns a build script whose
+            // watched file is missing at every build (a fresh clone may
+            // have no packed-refs, a packed ref no loose file).
             if let (Some(common), Some(head)) = (
                 git(&["rev-parse", "--git-common-dir"]),
                 git(&["rev-parse", "--symbolic-full-name", "HEAD"]),
             ) {
-                println!("cargo:rerun-if-changed={common}/{head}");
-                println!("cargo:rerun-if-changed={common}/packed-refs");
+                // The ref's folder too: a commit on a packed ref writes a
+                // new loose file there.
+                let folder = std::path::Path::new(&format!("{common}/{head}"))
+                    .parent()
+                    .map(|p| p.display().to_string())
+                    .unwrap_or_default();
+                for file in [
+                    format!("{common}/{head}"),
+                    format!("{common}/packed-refs"),
+                    folder,
+                ] {
+                    if !file.is_empty() && std::path::Path::new(&file).exists() {
+                        println!("cargo:rerun-if-changed={file}");
+                    }
+                }
             }
             let date = git(&["log", "-1", "--format=%cs"]).unwrap_or_default();
             format!("{version} (commit {c} {date})").replace(" )", ")")

@@ -3,6 +3,11 @@
 //! re-measure, the coupling figures, one closed-loop frame through the core
 //! and one full TUI draw.
 
+#![allow(
+    clippy::expect_used,
+    reason = "a benchmark whose set-up fails stops there, saying what failed"
+)]
+
 use criterion::{Criterion, criterion_group, criterion_main};
 use smfcouple::core::acquire::AcquireConfig;
 use smfcouple::core::closed_loop::{ClosedLoop, Script};

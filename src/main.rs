@@ -67,30 +67,8 @@ enum Command {
 fn main() -> std::process::ExitCode {
     fixed_mmap_threshold();
     let cli = Cli::parse();
-    // Commands that only print (no stage, no terminal to restore) end
-    // quietly when their output is closed (`detect … | head -1`), as `ls`
-    // does, rather than panicking in println!.
-    if matches!(
-        cli.command,
-        Some(
-            Command::Detect(_)
-                | Command::Bench(_)
-                | Command::Ao(_)
-                | Command::Contamination(_)
-                | Command::Report(_)
-                | Command::Simulate(_)
-                | Command::Scene(_)
-                | Command::Theme(_)
-                | Command::Completions { .. }
-                | Command::Man
-        )
-    ) {
-        // SAFETY: restoring the default disposition of one signal before any
-        // thread is started.
-        unsafe {
-            libc::signal(libc::SIGPIPE, libc::SIG_DFL);
-        }
-    }
+    // Every command's result goes through `commands::out`, which ends the
+    // command quietly (status 0) when its reader closed the pipe.
     let result = match cli.command {
         None => commands::run::run(&cli.run),
         Some(Command::Run(a)) => commands::run::run(&a),
@@ -110,12 +88,12 @@ fn main() -> std::process::ExitCode {
                 shell,
                 &mut Cli::command(),
                 "smfcouple",
-                &mut std::io::stdout(),
+                &mut commands::out::Stdout,
             );
             Ok(())
         }
         Some(Command::Man) => clap_mangen::Man::new(Cli::command())
-            .render(&mut std::io::stdout())
+            .render(&mut commands::out::Stdout)
             .map_err(anyhow::Error::from),
     };
     match result {

@@ -130,11 +130,11 @@ pub fn run(a: &Args) -> anyhow::Result<()> {
         if let Some(h) = half {
             v["d_over_r0_ao_for_half"] = json!(h);
         }
-        println!("{v}");
+        crate::outln!("{v}");
         return Ok(());
     }
     match a.model {
-        AoModel::Paper => println!(
+        AoModel::Paper => crate::outln!(
             "Fig. 1: D/r0 = {}, AO model D/r0' = {:.3} (r0' = {:.2} r0), {} realizations",
             a.d_over_r0,
             ao,
@@ -143,7 +143,7 @@ pub fn run(a: &Args) -> anyhow::Result<()> {
         ),
         AoModel::Fourier => {
             let f = &setup.fourier;
-            println!(
+            crate::outln!(
                 "Fig. 1: D/r0 = {}, Fourier AO model: {} actuators, {} Hz, delay {} frames, gain {}, {} photons/subaperture, {} realizations",
                 a.d_over_r0,
                 f.actuators,
@@ -154,7 +154,7 @@ pub fn run(a: &Args) -> anyhow::Result<()> {
                 a.realizations
             );
             let b = budget(&setup, a.d_over_r0);
-            println!(
+            crate::outln!(
                 "error budget over the pupil, piston and tilt removed (rad²): fitting {:.3}, servo lag {:.3}, noise {:.3}, aliasing {:.3}; exp(−Σ) {:.3}",
                 b[0],
                 b[1],
@@ -166,7 +166,7 @@ pub fn run(a: &Args) -> anyhow::Result<()> {
     }
     print_table(&rep);
     if let Some(h) = half {
-        println!("D/r0' giving a mean on-axis intensity of 0.5: {h:.3}");
+        crate::outln!("D/r0' giving a mean on-axis intensity of 0.5: {h:.3}");
     }
     Ok(())
 }
@@ -194,9 +194,9 @@ fn fourier_json(setup: &AoSetup, d_over_r0: f64) -> anyhow::Result<serde_json::V
 }
 
 fn print_table(rep: &AoReport) {
-    println!("All figures are over the diffraction-limited peak (same flux, no turbulence).");
-    println!("{:<28} {:>10} {:>10}", "", "AO off", "AO on");
-    let row = |name: &str, off: f64, on: f64| println!("{name:<28} {off:>10.4} {on:>10.4}");
+    crate::outln!("All figures are over the diffraction-limited peak (same flux, no turbulence).");
+    crate::outln!("{:<28} {:>10} {:>10}", "", "AO off", "AO on");
+    let row = |name: &str, off: f64, on: f64| crate::outln!("{name:<28} {off:>10.4} {on:>10.4}");
     row(
         "on-axis intensity, mean",
         rep.off.on_axis_mean,
@@ -217,8 +217,8 @@ fn print_table(rep: &AoReport) {
         rep.off.mean_psf_peak,
         rep.on.mean_psf_peak,
     );
-    println!("on-axis: the image value at the star's position; image maximum: the");
-    println!("brightest pixel anywhere; mean PSF: the peak of the average image.");
+    crate::outln!("on-axis: the image value at the star's position; image maximum: the");
+    crate::outln!("brightest pixel anywhere; mean PSF: the peak of the average image.");
 }
 
 /// D/r0 of the Strehl curve.
@@ -256,25 +256,35 @@ fn strehl_curve(a: &Args, setup: &AoSetup, ao: f64) -> anyhow::Result<()> {
                 })
             })
             .collect();
-        println!(
+        crate::outln!(
             "{}",
             json!({ "realizations": a.realizations, "r0_gain": gain, "curve": v })
         );
         return Ok(());
     }
     let f = &four.fourier;
-    println!(
+    crate::outln!(
         "Strehl against D/r0, {} realizations each: paper model r0' = {gain:.2} r0; Fourier model {} actuators, {} Hz, {} photons/subaperture",
-        a.realizations, f.actuators, f.wfs_rate, f.guide_photons
+        a.realizations,
+        f.actuators,
+        f.wfs_rate,
+        f.guide_photons
     );
-    println!(
+    crate::outln!(
         "{:>6} {:>14} {:>14} {:>14} {:>14}",
-        "D/r0", "paper on-axis", "paper mean PSF", "Fourier on-ax.", "Fourier mean PSF"
+        "D/r0",
+        "paper on-axis",
+        "paper mean PSF",
+        "Fourier on-ax.",
+        "Fourier mean PSF"
     );
     for (x, p, f) in &rows {
-        println!(
+        crate::outln!(
             "{x:>6.1} {:>14.4} {:>14.4} {:>14.4} {:>14.4}",
-            p.on.on_axis_mean, p.on.mean_psf_peak, f.on.on_axis_mean, f.on.mean_psf_peak
+            p.on.on_axis_mean,
+            p.on.mean_psf_peak,
+            f.on.on_axis_mean,
+            f.on.mean_psf_peak
         );
     }
     Ok(())

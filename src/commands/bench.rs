@@ -245,40 +245,64 @@ pub fn measure_with(
     }
     // The runtime at 1 kHz: one run gives the median, the p99 and the
     // runtime's own share (latency minus the core's time on the frame).
+    // The runtime's figures need servers and processes of their own: one
+    // that cannot be measured here is left out with the reason, and every
+    // figure measured before or after it is still reported.
+    let left_out = |keys: &str, e: anyhow::Error| {
+        progress.println(&format!("{keys}: left out: {e:#}"));
+    };
     if want("pipeline_latency_p99_ms") || want("pipeline_latency_median_ms") {
-        let l = crate::runtime::bench::pipeline_latency_cycled(3000, 500)?;
-        out.insert("pipeline_latency_p99_ms".into(), l.p99);
-        out.insert("pipeline_latency_median_ms".into(), l.p50);
-        out.insert("pipeline_latency_overhead_median_ms".into(), l.overhead_p50);
-        out.insert("pipeline_latency_overhead_p99_ms".into(), l.overhead_p99);
+        match crate::runtime::bench::pipeline_latency_cycled(3000, 500) {
+            Ok(l) => {
+                out.insert("pipeline_latency_p99_ms".into(), l.p99);
+                out.insert("pipeline_latency_median_ms".into(), l.p50);
+                out.insert("pipeline_latency_overhead_median_ms".into(), l.overhead_p50);
+                out.insert("pipeline_latency_overhead_p99_ms".into(), l.overhead_p99);
+            }
+            Err(e) => left_out("pipeline_latency_*", e),
+        }
     }
     if want("pipeline_latency_sim_p99_ms") {
-        let l = crate::runtime::bench::pipeline_latency_sim(3000, 1000)?;
-        out.insert("pipeline_latency_sim_p99_ms".into(), l.p99);
-        out.insert("pipeline_latency_sim_median_ms".into(), l.p50);
+        match crate::runtime::bench::pipeline_latency_sim(3000, 1000) {
+            Ok(l) => {
+                out.insert("pipeline_latency_sim_p99_ms".into(), l.p99);
+                out.insert("pipeline_latency_sim_median_ms".into(), l.p50);
+            }
+            Err(e) => left_out("pipeline_latency_sim_*", e),
+        }
     }
     if want("soak_rss_growth_mb") {
         // Resident memory at 30,000 frames minus at 5,000 (scale shortens
         // the run, never below 10,000 frames).
         let frames = ((30_000.0 * scale.min(1.0)) as usize).max(10_000);
-        let (growth, _, _) = crate::runtime::bench::soak_rss_growth(5_000, frames)?;
-        out.insert("soak_rss_growth_mb".into(), growth);
+        match crate::runtime::bench::soak_rss_growth(5_000, frames) {
+            Ok((growth, _, _)) => {
+                out.insert("soak_rss_growth_mb".into(), growth);
+            }
+            Err(e) => left_out("soak_rss_growth_mb", e),
+        }
     }
     if want("stage_roundtrip_ms") || want("stage_roundtrip_p99_ms") {
-        let (median, p99) = crate::runtime::bench::stage_roundtrip(2000)?;
-        out.insert("stage_roundtrip_ms".into(), median);
-        out.insert("stage_roundtrip_p99_ms".into(), p99);
+        match crate::runtime::bench::stage_roundtrip(2000) {
+            Ok((median, p99)) => {
+                out.insert("stage_roundtrip_ms".into(), median);
+                out.insert("stage_roundtrip_p99_ms".into(), p99);
+            }
+            Err(e) => left_out("stage_roundtrip_*", e),
+        }
     }
     if want("indi_frame_ms") || want("indi_fps_max") {
         let n = ((200.0 * scale.min(1.0)) as usize).max(50);
-        match crate::runtime::indi_bench::indi_figures(n, 3.0 * scale.clamp(0.3, 1.0))? {
-            Some((ms, fps)) => {
+        match crate::runtime::indi_bench::indi_figures(n, 3.0 * scale.clamp(0.3, 1.0)) {
+            Ok(Some((ms, fps))) => {
                 out.insert("indi_frame_ms".into(), ms);
                 out.insert("indi_fps_max".into(), fps);
             }
-            None => progress.println(
-                "indi_frame_ms, indi_fps_max: indiserver is not installed (apt-get install indi-bin): left out",
+            Ok(None) => left_out(
+                "indi_frame_ms, indi_fps_max",
+                anyhow::anyhow!("indiserver is not installed (apt-get install indi-bin)"),
             ),
+            Err(e) => left_out("indi_frame_ms, indi_fps_max", e),
         }
     }
     Ok(out)
@@ -294,11 +318,11 @@ pub fn run(a: &Args) -> anyhow::Result<()> {
     let res = measure_with(a.only.as_deref(), a.scale, &progress)?;
     progress.finish();
     if a.json {
-        println!("{}", serde_json::to_string(&res)?);
+        crate::outln!("{}", serde_json::to_string(&res)?);
     } else {
-        println!("{:<28} {:>12}", "benchmark", "median");
+        crate::outln!("{:<28} {:>12}", "benchmark", "median");
         for (k, v) in &res {
-            println!("{k:<28} {v:>12.4}");
+            crate::outln!("{k:<28} {v:>12.4}");
         }
     }
     Ok(())

@@ -122,7 +122,7 @@ impl CameraArgs {
                 anyhow::bail!("a guider calibration needs --camera");
             };
             let guider = Address::parse(addr)?;
-            eprintln!(
+            crate::noteln!(
                 "smfcouple: calibrating guider {guider}: {} s pulses north and west",
                 self.guide_pulse
             );
@@ -132,7 +132,7 @@ impl CameraArgs {
             };
             let cal = calibrate(&mut camera, &guider, &plan)?;
             for s in &cal.measured {
-                eprintln!(
+                crate::noteln!(
                     "smfcouple: {} pulse {} s: star ({:.2}, {:.2}) → ({:.2}, {:.2}) px, back at ({:.2}, {:.2}): shift ({:.2}, {:.2}) px",
                     s.direction,
                     s.pulse_s,
@@ -147,7 +147,7 @@ impl CameraArgs {
                 );
             }
             cal.save(path)?;
-            eprintln!("smfcouple: guider calibration saved to {}", path.display());
+            crate::noteln!("smfcouple: guider calibration saved to {}", path.display());
             cal
         };
         Ok(StageLink::IndiGuider {

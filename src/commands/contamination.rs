@@ -5,7 +5,7 @@
 use crate::commands::progress::Progress;
 use crate::core::contamination::{ContaminationSetup, contamination, parse_range};
 use crate::core::sim::scene::AoModel;
-use crate::io::plot;
+use crate::plot;
 use std::io::Write;
 use std::path::PathBuf;
 
@@ -77,7 +77,7 @@ pub fn run(a: &Args) -> anyhow::Result<()> {
         plot::contamination(path, &points, setup.flux_ratio)?;
     }
     if a.json {
-        println!("{}", serde_json::to_string(&points)?);
+        crate::outln!("{}", serde_json::to_string(&points)?);
         return Ok(());
     }
     let model = match setup.model {
@@ -87,15 +87,18 @@ pub fn run(a: &Args) -> anyhow::Result<()> {
             setup.d_over_r0, setup.fourier.actuators
         ),
     };
-    println!(
+    crate::outln!(
         "Fig. 7: contamination F_c·η_c / (F_t·η_t), fiber on the target, flux ratio {}, {model}, {} realizations",
-        setup.flux_ratio, setup.realizations
+        setup.flux_ratio,
+        setup.realizations
     );
-    println!("{:>14} {:>12} {:>12}", "separation/MFD", "mean", "std");
+    crate::outln!("{:>14} {:>12} {:>12}", "separation/MFD", "mean", "std");
     for p in &points {
-        println!(
+        crate::outln!(
             "{:>14.2} {:>12.3e} {:>12.3e}",
-            p.separation_mfd, p.mean, p.std
+            p.separation_mfd,
+            p.mean,
+            p.std
         );
     }
     Ok(())

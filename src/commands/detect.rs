@@ -111,24 +111,39 @@ pub fn run(a: &Args) -> anyhow::Result<()> {
             })
             .collect();
         let hot: Vec<[usize; 2]> = det.hot_pixels.iter().map(|&(x, y)| [x, y]).collect();
-        println!("{}", json!({ "blobs": blobs, "hot_pixels": hot }));
+        crate::outln!("{}", json!({ "blobs": blobs, "hot_pixels": hot }));
         return Ok(());
     }
-    println!(
+    crate::outln!(
         "{}: {} blobs with LoG ≥ {}, brightest first; {} hot pixels corrected (0-based pixels, x = column; mean_ADU within the radius)",
         a.file.display(),
         blobs.len(),
         a.threshold,
         det.hot_pixels.len()
     );
-    println!(
+    crate::outln!(
         "{:>4} {:>5} {:>5} {:>7} {:>7} {:>11} {:>10} {:>10} {:>10}",
-        "#", "x", "y", "sigma", "radius", "mean_ADU", "LoG", "centroid_x", "centroid_y"
+        "#",
+        "x",
+        "y",
+        "sigma",
+        "radius",
+        "mean_ADU",
+        "LoG",
+        "centroid_x",
+        "centroid_y"
     );
     for (k, b) in blobs.iter().enumerate() {
-        println!(
+        crate::outln!(
             "{k:>4} {:>5} {:>5} {:>7.3} {:>7.3} {:>11.2} {:>10.2} {:>10.3} {:>10.3}",
-            b.x, b.y, b.sigma, b.radius, b.brightness, b.response, b.centroid.x, b.centroid.y
+            b.x,
+            b.y,
+            b.sigma,
+            b.radius,
+            b.brightness,
+            b.response,
+            b.centroid.x,
+            b.centroid.y
         );
     }
     if !det.hot_pixels.is_empty() {
@@ -137,7 +152,7 @@ pub fn run(a: &Args) -> anyhow::Result<()> {
             .iter()
             .map(|(x, y)| format!("({x}, {y})"))
             .collect();
-        println!("hot pixels: {}", list.join(" "));
+        crate::outln!("hot pixels: {}", list.join(" "));
     }
     Ok(())
 }

@@ -13,14 +13,14 @@
 //! `--record` writes every frame and the telemetry, to be replayed later.
 
 use crate::commands::progress::Progress;
-use crate::commands::simulate::scene_keys;
-use crate::core::acquire::{AcquireConfig, AutoSelect, TargetPoint};
+use crate::core::acquire::{AcquireConfig, AutoSelect, State, TargetPoint};
 use crate::core::closed_loop::{ClosedLoop, Script};
 use crate::core::events::Event;
 use crate::core::replay::ReplayLoop;
 use crate::core::sim::scene::{Scene, TipTilt};
 use crate::core::telemetry::{Summary, TelemetryRow};
 use crate::io::archive::Archive;
+use crate::io::fits::scene_keys;
 use crate::io::fits::{HeaderKey, KeyValue, read_frame_keys};
 use crate::io::record::Recorder;
 use crate::io::telemetry::TelemetryWriter;
@@ -34,9 +34,7 @@ use std::sync::Arc;
 
 #[derive(clap::Args, Debug)]
 pub struct Args {
-    /// A preset (single, binary, crossing, fourier, long, long-binary) or
-    /// a scene TOML file.
-    #[arg(long, default_value = "single")]
+    #[arg(long, default_value = "single", help = crate::commands::scene_help())]
     pub scene: String,
     /// Simulator seed: the same seed gives the same frames, bit for bit.
     #[arg(long, default_value_t = 1)]
@@ -302,7 +300,7 @@ pub fn build_replay(
 
 /// Build the closed loop the arguments describe.
 pub fn build(a: &Args) -> anyhow::Result<ClosedLoop> {
-    let mut scene = Scene::load(&a.scene)?;
+    let mut scene = crate::io::scene::load(&a.scene)?;
     if let Some(g) = a.tip_tilt {
         anyhow::ensure!(
             (0.0..=1.0).contains(&g),
@@ -398,7 +396,7 @@ pub fn execute_with(a: &Args, out: Keep) -> anyhow::Result<Outcome> {
     let mut problems = Vec::new();
     let mut paced = a.paced_hz;
     let (source, acquire, script, recorder, frames, lockstep) = if let Some(path) = &a.fits {
-        let scene = Scene::load(&a.scene)?;
+        let scene = crate::io::scene::load(&a.scene)?;
         let archive = Archive::open(path)?;
         if archive.is_empty() {
             let why = archive.problems().join("; ");
@@ -424,9 +422,9 @@ pub fn execute_with(a: &Args, out: Keep) -> anyhow::Result<Outcome> {
         (Source::Archive(archive), acquire, script(a), rec, n, false)
     } else if let Some(cam) = a
         .camera
-        .camera(Scene::load(&a.scene)?.frame_period.max(1e-3))?
+        .camera(crate::io::scene::load(&a.scene)?.frame_period.max(1e-3))?
     {
-        let scene = Scene::load(&a.scene)?;
+        let scene = crate::io::scene::load(&a.scene)?;
         let mut acquire = replay_config(config(a), &scene, &[]);
         acquire.frame_period = cam.options().exposure.max(1e-3);
         let rec = recorder(a, None)?;
@@ -439,7 +437,7 @@ pub fn execute_with(a: &Args, out: Keep) -> anyhow::Result<Outcome> {
             false,
         )
     } else if let Some(dir) = &a.watch {
-        let scene = Scene::load(&a.scene)?;
+        let scene = crate::io::scene::load(&a.scene)?;
         let watcher = crate::io::watch::Watcher::new(dir)?;
         let acquire = replay_config(config(a), &scene, &[]);
         let rec = recorder(a, None)?;
@@ -480,7 +478,7 @@ pub fn execute_with(a: &Args, out: Keep) -> anyhow::Result<Outcome> {
         stage: a.camera.stage_link(
             a.stage.as_deref(),
             a.stage_timeout_ms,
-            Scene::load(&a.scene)?.frame_period.max(1e-3),
+            crate::io::scene::load(&a.scene)?.frame_period.max(1e-3),
         )?,
         keep_rows: out.keep_rows,
         telemetry: a
@@ -592,7 +590,7 @@ async fn stop_signal() -> Option<&'static str> {
 fn phase_reason(p: &crate::core::acquire::Phase) -> Option<String> {
     match p {
         crate::core::acquire::Phase::Failed(why) | crate::core::acquire::Phase::Safe(why) => {
-            Some(why.clone())
+            Some(why.to_string())
         }
         _ => None,
     }
@@ -607,33 +605,30 @@ pub fn run(a: &Args) -> anyhow::Result<()> {
         },
     )?;
     if a.json {
-        println!("{}", serde_json::to_string(&out.summary)?);
+        crate::outln!("{}", serde_json::to_string(&out.summary)?);
     } else {
         print_summary(&out.summary, out.reason.as_deref());
     }
     let s = &out.summary;
     let stopped = s.events.last().is_some_and(|e| e.to == "stopped");
-    if stopped || matches!(s.summary.final_state.as_str(), "safe" | "failed") {
+    let final_state = s.summary.final_state.map_or("", State::name);
+    if stopped || s.summary.final_state.is_some_and(State::is_stopped) {
         return Err(crate::commands::Exit {
             code: crate::commands::EXIT_SAFE_OR_FAILED,
             reason: format!(
                 "the run ended {}: {}",
-                if stopped {
-                    "early"
-                } else {
-                    s.summary.final_state.as_str()
-                },
+                if stopped { "early" } else { final_state },
                 out.reason.as_deref().unwrap_or("no reason given")
             ),
         }
         .into());
     }
-    if s.summary.final_state != "holding" {
+    if s.summary.final_state != Some(State::Holding) {
         return Err(crate::commands::Exit {
             code: crate::commands::EXIT_NOT_LOCKED,
             reason: format!(
                 "the acquisition did not lock: the run ended {} after {} frames{}",
-                s.summary.final_state.replace('_', " "),
+                final_state.replace('_', " "),
                 s.summary.frames,
                 match s.summary.locked_at_frame {
                     Some(k) => format!(" (it held from frame {k}, then lost the lock)"),
@@ -649,42 +644,46 @@ pub fn run(a: &Args) -> anyhow::Result<()> {
 fn print_summary(rs: &RunSummary, reason: Option<&str>) {
     let s = &rs.summary;
     let opt = |v: Option<u64>| v.map_or("never".to_string(), |k| format!("frame {k}"));
-    println!("frames processed          {}", s.frames);
-    println!("references identified     {}", opt(s.identified_at_frame));
-    println!("locked (holding)          {}", opt(s.locked_at_frame));
-    println!(
+    crate::outln!("frames processed          {}", s.frames);
+    crate::outln!("references identified     {}", opt(s.identified_at_frame));
+    crate::outln!("locked (holding)          {}", opt(s.locked_at_frame));
+    crate::outln!(
         "separation at start       {:.3} MFD",
         s.initial_separation_mfd
     );
-    println!(
+    crate::outln!(
         "separation, final median  {:.3} MFD (last 50 frames)",
         s.final_separation_mfd
     );
-    println!("R (10-frame mean), last 50 {:.3}", s.r_mean_last50);
-    println!("eta, last 50              {:.3}", s.eta_mean_last50);
-    println!("final state               {}", s.final_state);
+    crate::outln!("R (10-frame mean), last 50 {:.3}", s.r_mean_last50);
+    crate::outln!("eta, last 50              {:.3}", s.eta_mean_last50);
+    crate::outln!(
+        "final state               {}",
+        s.final_state.map_or("", State::name)
+    );
     if s.locked_at_frame.is_some() {
-        println!(
+        crate::outln!(
             "R after the first lock    mean {:.3}, least {:.3}",
-            s.r_mean_after_lock, s.r_min_after_lock
+            s.r_mean_after_lock,
+            s.r_min_after_lock
         );
-        println!("lock lost                 {} times", s.lock_lost);
+        crate::outln!("lock lost                 {} times", s.lock_lost);
     }
     if s.receiver_mean.is_finite() {
-        println!("receiver, mean after lock {:.1} counts", s.receiver_mean);
+        crate::outln!("receiver, mean after lock {:.1} counts", s.receiver_mean);
     }
     if s.contamination_mean.is_finite() {
-        println!("contamination, mean       {:.2e}", s.contamination_mean);
+        crate::outln!("contamination, mean       {:.2e}", s.contamination_mean);
     }
     if let Some(why) = reason {
-        println!("reason                    {why}");
+        crate::outln!("reason                    {why}");
     }
-    println!("frames produced           {}", rs.frames_produced);
-    println!("frames dropped            {}", s.frames_dropped);
-    println!("telemetry rows            {}", rs.telemetry_rows);
-    println!("frames late (paced)       {}", rs.frames_late);
-    println!("stage link downs          {}", rs.stage_link_downs);
+    crate::outln!("frames produced           {}", rs.frames_produced);
+    crate::outln!("frames dropped            {}", s.frames_dropped);
+    crate::outln!("telemetry rows            {}", rs.telemetry_rows);
+    crate::outln!("frames late (paced)       {}", rs.frames_late);
+    crate::outln!("stage link downs          {}", rs.stage_link_downs);
     for p in &rs.problems {
-        println!("problem                   {p}");
+        crate::outln!("problem                   {p}");
     }
 }

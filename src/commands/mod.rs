@@ -7,6 +7,7 @@ pub mod camera;
 pub mod contamination;
 pub mod detect;
 pub mod headless;
+pub mod out;
 pub mod progress;
 pub mod recording;
 pub mod replay;
@@ -16,6 +17,23 @@ pub mod scene;
 pub mod simulate;
 pub mod stage_server;
 pub mod theme;
+
+/// `--scene`'s help, the presets listed from the simulator's own table.
+pub fn scene_help() -> String {
+    format!(
+        "A preset ({}) or a scene TOML file",
+        crate::core::sim::scene::PRESETS.join(", ")
+    )
+}
+
+/// `--theme`'s help, the built-in themes listed from their own table.
+pub fn theme_help() -> String {
+    let names: Vec<&str> = crate::tui::theme::BUILTIN.iter().map(|(n, _)| *n).collect();
+    format!(
+        "A theme name ({}, or a user theme) or a theme TOML file. NO_COLOR selects monochrome",
+        names.join(", ")
+    )
+}
 
 /// A run that ended but not as asked: its exit status and why. `main`
 /// prints the reason and exits with the code (other errors exit 1).

@@ -7,7 +7,6 @@ use crate::commands::headless::{build_replay, replay_config};
 use crate::core::acquire::{AcquireConfig, AutoSelect};
 use crate::core::closed_loop::Script;
 use crate::core::replay::ReplayLoop;
-use crate::core::sim::scene::Scene;
 use crate::io::archive::Archive;
 use crate::io::watch::Watcher;
 use crate::tui::app::App;
@@ -49,8 +48,7 @@ pub struct Args {
     /// Start paused on the first frame.
     #[arg(long)]
     pub paused: bool,
-    /// A theme name or a theme TOML file. NO_COLOR selects monochrome.
-    #[arg(long, default_value = "default")]
+    #[arg(long, default_value = "default", help = crate::commands::theme_help())]
     pub theme: String,
     /// Image rendering: half-block (colour) or braille (low bandwidth).
     #[arg(long, value_enum, default_value_t = crate::commands::run::Render::Halfblock)]
@@ -88,7 +86,7 @@ pub fn script(a: &Args) -> Script {
 
 /// The source and loop a replay runs, and the problems met opening it.
 pub fn open_source(a: &Args) -> anyhow::Result<(Source, ReplayLoop, Vec<String>)> {
-    let scene = Scene::load(&a.scene)?;
+    let scene = crate::io::scene::load(&a.scene)?;
     if a.watch {
         let watcher = Watcher::new(&a.path)?;
         let rl = ReplayLoop::new(
@@ -155,7 +153,7 @@ pub fn run(a: &Args) -> anyhow::Result<()> {
     });
     if source.is_empty() && !a.watch {
         for p in &problems {
-            eprintln!("smfcouple: {p}");
+            crate::noteln!("smfcouple: {p}");
         }
         anyhow::bail!("{}: no frame to replay", a.path);
     }

@@ -12,7 +12,7 @@ use crate::core::sim::ao::{AoSetup, AoStats, ao_experiment, realization};
 use crate::core::sim::optics::{PsfEngine, Pupil};
 use crate::core::sim::scene::{AoModel, Scene, Turbulence};
 use crate::core::telemetry::summarize;
-use crate::io::plot;
+use crate::plot;
 use anyhow::Context;
 use ndarray::Array2;
 use std::fmt::Write as _;
@@ -120,7 +120,7 @@ pub fn run(a: &Args) -> anyhow::Result<()> {
     progress.finish();
     let path = a.out.join("report.md");
     std::fs::write(&path, md).with_context(|| format!("{}: cannot write", path.display()))?;
-    println!(
+    crate::outln!(
         "wrote {} (figures 1, 5 and 7 with both AO models as PNG and SVG)",
         path.display()
     );

@@ -3,7 +3,6 @@
 //! the sequence runs by itself.
 
 use crate::core::acquire::AcquireConfig;
-use crate::core::sim::scene::Scene;
 use crate::core::sim::simulator::Simulator;
 use crate::runtime::{RuntimeConfig, StageLink};
 use crate::tui::app::App;
@@ -15,15 +14,12 @@ use crate::tui::theme::{Theme, no_color_requested, user_theme_dir};
 
 #[derive(clap::Args, Debug, Clone)]
 pub struct Args {
-    /// A preset (single, binary, crossing, fourier) or a scene TOML file.
-    #[arg(long, default_value = "single")]
+    #[arg(long, default_value = "single", help = crate::commands::scene_help())]
     pub scene: String,
     /// Simulator seed: the same seed gives the same frames, bit for bit.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
-    /// A theme name (default, high-contrast, colorblind, monochrome, or a
-    /// user theme) or a theme TOML file. NO_COLOR selects monochrome.
-    #[arg(long, default_value = "default")]
+    #[arg(long, default_value = "default", help = crate::commands::theme_help())]
     pub theme: String,
     /// Image rendering: half-block (colour) or braille (low bandwidth).
     #[arg(long, value_enum, default_value_t = Render::Halfblock)]
@@ -118,7 +114,7 @@ pub fn run(a: &Args) -> anyhow::Result<()> {
     // (stage stopped), not by killing the process.
     crate::tui::terminal::catch_stop_signals();
     let (theme, themes) = load_themes(&a.theme)?;
-    let scene = Scene::load(&a.scene)?;
+    let scene = crate::io::scene::load(&a.scene)?;
     let period = match a.frame_period {
         None => scene.frame_period,
         Some(p) if p.is_finite() && p >= 0.0 => p,
@@ -128,7 +124,7 @@ pub fn run(a: &Args) -> anyhow::Result<()> {
         .camera
         .stage_link(a.stage.as_deref(), a.stage_timeout_ms, period.max(1e-3))?;
     let camera = a.camera.camera(period.max(1e-3))?;
-    let keys = crate::commands::simulate::scene_keys(&scene);
+    let keys = crate::io::fits::scene_keys(&scene);
     let mut acquire = AcquireConfig::default();
     if let Some(cam) = &camera {
         acquire = crate::commands::headless::replay_config(acquire, &scene, &[]);

@@ -2,7 +2,7 @@
 //! complete, commented TOML, to start a scene file from; the presets by
 //! name.
 
-use crate::core::sim::scene::{PRESETS, Scene};
+use crate::core::sim::scene::PRESETS;
 use crate::core::sim::scene_doc::commented_toml;
 
 #[derive(clap::Args, Debug, Clone)]
@@ -13,7 +13,7 @@ pub struct Args {
 
 #[derive(clap::Subcommand, Debug, Clone)]
 pub enum Action {
-    /// Print a preset (single, binary, crossing, fourier) or a scene file as
+    /// Print a preset (`scene list` names them) or a scene file as
     /// complete TOML, every field with a comment; `> my.toml` and edit it,
     /// then `--scene my.toml`.
     Show {
@@ -39,10 +39,12 @@ fn about(name: &str) -> &'static str {
 
 pub fn run(a: &Args) -> anyhow::Result<()> {
     match &a.action {
-        Action::Show { scene } => print!("{}", commented_toml(&Scene::load(scene)?)?),
+        Action::Show { scene } => {
+            crate::out!("{}", commented_toml(&crate::io::scene::load(scene)?)?)
+        }
         Action::List => {
             for name in PRESETS {
-                println!("{name:<11} {}", about(name));
+                crate::outln!("{name:<11} {}", about(name));
             }
         }
     }

@@ -1,16 +1,14 @@
 //! `simulate`: write a simulated acquisition sequence as FITS frames, one
 //! file per frame, with the scene parameters and each star's complex field.
 
-use crate::core::sim::scene::{self, Scene};
 use crate::core::sim::simulator::Simulator;
-use crate::io::fits::{HeaderKey, KeyValue, PixelType, WriteOptions, write_frame};
+use crate::io::fits::{PixelType, WriteOptions, scene_keys, write_frame};
 use anyhow::Context;
 use std::path::PathBuf;
 
 #[derive(clap::Args, Debug)]
 pub struct Args {
-    /// A preset (single, binary, crossing, fourier) or a scene TOML file.
-    #[arg(long, default_value = "single")]
+    #[arg(long, default_value = "single", help = crate::commands::scene_help())]
     pub scene: String,
     /// Number of frames.
     #[arg(long, default_value_t = 100)]
@@ -39,27 +37,8 @@ pub enum Dtype {
     U16,
 }
 
-/// The scene's parameters as FITS header keys.
-pub fn scene_keys(scene: &Scene) -> Vec<HeaderKey> {
-    scene
-        .fits_keys()
-        .into_iter()
-        .map(|(name, v, comment)| {
-            let value = match v {
-                scene::KeyValue::Real(x) => KeyValue::F64(x),
-                scene::KeyValue::Text(s) => KeyValue::Str(s),
-            };
-            HeaderKey {
-                name,
-                value,
-                comment,
-            }
-        })
-        .collect()
-}
-
 pub fn run(a: &Args) -> anyhow::Result<()> {
-    let scene = Scene::load(&a.scene)?;
+    let scene = crate::io::scene::load(&a.scene)?;
     std::fs::create_dir_all(&a.out)
         .with_context(|| format!("{}: cannot create the output directory", a.out.display()))?;
     let opts = WriteOptions {
@@ -79,7 +58,7 @@ pub fn run(a: &Args) -> anyhow::Result<()> {
         let path = a.out.join(format!("frame_{k:05}.fits"));
         write_frame(&path, &frame, &opts)?;
     }
-    println!(
+    crate::outln!(
         "wrote {} frames to {} ({}{})",
         a.frames,
         a.out.display(),

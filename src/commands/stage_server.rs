@@ -10,7 +10,6 @@
 //! non-empty `RUST_LOG` overrides the level.
 
 use crate::core::frame::Point;
-use crate::core::sim::scene::Scene;
 use crate::runtime::server::{Clock, ServerConfig, ServerHandle, show_point};
 use crate::runtime::state_file;
 use std::net::SocketAddr;
@@ -62,7 +61,7 @@ pub struct Args {
     pub max_time_step: f64,
     /// More log lines on stderr: -v every request, -vv every reply and
     /// state-file write too. A non-empty RUST_LOG overrides it, as a level
-    /// (RUST_LOG=debug) or per module (RUST_LOG=smfcouple::runtime::server=trace).
+    /// (RUST_LOG=debug) or per module (RUST_LOG=smfcouple_runtime::server=trace).
     #[arg(short, long, action = clap::ArgAction::Count)]
     pub verbose: u8,
 }
@@ -96,7 +95,7 @@ pub fn run(a: &Args) -> anyhow::Result<()> {
         a.max_time_step
     );
     init_logging(a.verbose);
-    let scene = Scene::load(&a.scene)?;
+    let scene = crate::io::scene::load(&a.scene)?;
     let mut start = a.start.unwrap_or(scene.fiber_start);
     if let Some(path) = &a.state
         && let Some(saved) = state_file::load(path, &scene.stage)?
@@ -143,9 +142,7 @@ pub fn run(a: &Args) -> anyhow::Result<()> {
         let mut server = ServerHandle::bind(&a.listen.to_string(), cfg)
             .await
             .map_err(|e| anyhow::anyhow!("--listen {}: cannot bind: {e}", a.listen))?;
-        println!("stage server listening on {}", server.addr());
-        use std::io::Write;
-        let _ = std::io::stdout().flush();
+        crate::outln!("stage server listening on {}", server.addr());
         tokio::select! {
             _ = server.wait() => {}
             _ = int.recv() => {}
@@ -154,6 +151,7 @@ pub fn run(a: &Args) -> anyhow::Result<()> {
         let p = server.shutdown().await;
         // Not a log event: the command's result, whatever the log level
         // (and not eprintln!: a closed stderr is no reason to panic here).
+        use std::io::Write as _;
         let _ = writeln!(
             std::io::stderr(),
             "stage server: stopped; stage left at {} (start there again with --start {},{})",

@@ -43,7 +43,7 @@ pub fn run(a: &Args) -> anyhow::Result<()> {
                         .map_err(|e| anyhow::anyhow!("{theme}: {e}"))?,
                 },
             };
-            print!("{text}");
+            crate::out!("{text}");
         }
         Action::List => {
             for name in Theme::available(dir.as_deref()) {
@@ -61,11 +61,13 @@ pub fn run(a: &Args) -> anyhow::Result<()> {
                 } else {
                     "user"
                 };
-                println!("{name:<14} {whence:<9} {what}");
+                crate::outln!("{name:<14} {whence:<9} {what}");
             }
             match &dir {
-                Some(d) => println!("user themes: {}/NAME.toml", d.display()),
-                None => println!("user themes: none (neither XDG_CONFIG_HOME nor HOME is set)"),
+                Some(d) => crate::outln!("user themes: {}/NAME.toml", d.display()),
+                None => {
+                    crate::outln!("user themes: none (neither XDG_CONFIG_HOME nor HOME is set)")
+                }
             }
         }
     }
